@@ -23,9 +23,15 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "control.workspace_cli",
         "connected-workspace analysis of paper section 4 (FFT autocorrelation, Monte Carlo)",
     ),
-    "sim": ("membrane_sim.cli", "run the membrane simulator demo (standard scene, travelling wave)"),
+    "sim": (
+        "membrane_sim.cli",
+        "run the membrane simulator demo (standard scene, travelling wave)",
+    ),
     "field": ("control.field_cli", "apply a field or primitive to the simulator"),
-    "hardware": ("hardware.cli", "drive the real array (or 16 emulated boards) and track objects"),
+    "hardware": (
+        "hardware.cli",
+        "drive the real array (or 16 emulated boards) and track objects",
+    ),
 }
 
 

@@ -17,7 +17,8 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 __all__ = ["ConfigError", "Field", "read_section", "load_toml", "asset_path"]
 

@@ -116,7 +116,7 @@ class ArrayConfig:
         return self.eta * self.s_max
 
     @classmethod
-    def from_table(cls, table: dict, source: str = "array.toml") -> "ArrayConfig":
+    def from_table(cls, table: dict, source: str = "array.toml") -> ArrayConfig:
         lat = read_section(table, "lattice", _LATTICE, source=source)
         dl = read_section(table, "delta", _DELTA, source=source)
         act = read_section(table, "actuator", _ACTUATOR, source=source)
@@ -162,7 +162,7 @@ class ArrayConfig:
         if self.lock_radius >= 0.5 * self.pitch:
             raise bad("[tip_lock].radius", "must be below half the pitch (m)")
 
-    def replace(self, **changes) -> "ArrayConfig":
+    def replace(self, **changes) -> ArrayConfig:
         """A copy with some values changed (validated again)."""
         from dataclasses import asdict
 
@@ -307,13 +307,17 @@ class DeltaKinematics:
         Empty where z_low > z_high or a link cannot reach (NaN).
         """
         xy = np.asarray(xy, dtype=float)
-        diff = xy[..., None, :] - self.link_centres
-        rho_sq = np.einsum("...ij,...ij->...i", diff, diff)
-        with np.errstate(invalid="ignore"):
-            vertical = np.where(rho_sq < self.link_length**2,
-                                np.sqrt(self.link_length**2 - rho_sq), np.nan)
-        z_low = self.q_min + vertical.max(axis=-1) + self.tip_height
-        z_high = self.q_max + vertical.min(axis=-1) + self.tip_height
+        x, y = xy[..., 0], xy[..., 1]
+        l_sq = self.link_length**2
+        # Per-actuator arithmetic (a reduction over a length-3 axis is slow in numpy).
+        vertical = []
+        for cx, cy in self.link_centres:
+            rem = l_sq - ((x - cx) ** 2 + (y - cy) ** 2)
+            with np.errstate(invalid="ignore"):
+                vertical.append(np.where(rem > 0.0, np.sqrt(rem), np.nan))
+        v0, v1, v2 = vertical
+        z_low = self.q_min + np.maximum(np.maximum(v0, v1), v2) + self.tip_height
+        z_high = self.q_max + np.minimum(np.minimum(v0, v1), v2) + self.tip_height
         return z_low, z_high
 
 
@@ -332,16 +336,16 @@ class ArrayGeometry:
     kinematics: DeltaKinematics = field(repr=False, compare=False)
 
     @classmethod
-    def from_config(cls, config: ArrayConfig) -> "ArrayGeometry":
+    def from_config(cls, config: ArrayConfig) -> ArrayGeometry:
         return cls(config=config, kinematics=DeltaKinematics(config))
 
     @classmethod
-    def default(cls) -> "ArrayGeometry":
+    def default(cls) -> ArrayGeometry:
         """The paper's 8 x 8 array from ``assets/array.toml``."""
         return cls.from_config(load_array_config())
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "ArrayGeometry":
+    def from_file(cls, path: str | Path) -> ArrayGeometry:
         return cls.from_config(load_array_config(path))
 
     # --- lattice ------------------------------------------------------------------
@@ -527,8 +531,8 @@ class ArrayGeometry:
         out = []
         for angle in (2 * np.pi / 3, -2 * np.pi / 3):
             ca, sa = np.cos(angle), np.sin(angle)
-            rot = np.stack([ca * rel[..., 0] - sa * rel[..., 1], sa * rel[..., 0] + ca * rel[..., 1]],
-                           axis=-1)
+            rot = np.stack([ca * rel[..., 0] - sa * rel[..., 1],
+                            sa * rel[..., 0] + ca * rel[..., 1]], axis=-1)
             out.append(self._cells_by_centroid(tri + rot))
         return np.stack(out, axis=-1)
 
