@@ -1,0 +1,401 @@
+"""Local primitives: ring primitives on R_n(i) and the cell primitives P0, P1, P2.
+
+Paper section 5.2 ('Cell and Ring Local Primitives', Table II). Everything returns tip
+*displacements* from neutral, ``(..., n_tips, 3)`` m in the array frame, or fields that
+evaluate to them; add ``ArrayGeometry.neutral_tips`` and pass the result through
+``control.projection.SpanProjection`` before executing it.
+
+Ring primitives
+---------------
+``R_n(i)`` is every tip within ``n`` lattice hops of tip ``i`` (``ArrayGeometry.ring``),
+truncated at the array boundary. A ring primitive is a quasi-static mode of Table I or a
+cyclic field confined to ``R_n(i)``:
+
+* ``ring_tilt``: ``w = -g X`` along the direction from tip ``i`` to a neighbouring node,
+  so an object resting at ``i`` slides downhill toward that node. Outside the ring the
+  tips stay neutral, so the lowered neighbour is a local trough where the object stops.
+* ``ring_parabola``: ``w = kappa (r^2 - r_rim^2) / 2``; kappa > 0 is a bowl that collects
+  objects toward ``i``, kappa < 0 a dome that disperses them. Anchored at the rim
+  (``r_rim = n d``), the ring's edge meets the neutral surface outside it.
+* ``ring_cyclic``: any ``CyclicField`` confined to the ring (translate or rotate objects
+  too large for tilt alone).
+
+Cell primitives (Table II)
+--------------------------
+A cell is a triangle of three mutually adjacent tips. Each cell primitive moves an object
+from a source cell C_0 into a neighbour: P0 *edge* across a shared edge into C_1, P1
+*node* over a tip into the opposite cell C_2, P2 *deflect* turning about a tip into C_3
+(two cells round it; two mirror variants). Each is a single target pose, a table of tip
+offsets in the primitive frame (``a_hat`` from C_0's centroid toward the target cell's,
+``c_hat = z_hat x a_hat``, ``z_hat`` up; for P2 ``c_hat`` is taken toward the pivot
+Delta_0, so one table serves both variants), held until the tracker confirms the
+transfer (``hold_until``). The tables live in ``assets/primitives.toml`` (offsets in m,
+positions in units of d).
+
+Which tip is Delta_0..Delta_6. The paper's figure that labels the deltas is not
+available, so the labelling is derived from the table itself. The figure shows "a
+central delta and its ring-1 neighbourhood": seven deltas, Delta_0 the centre and
+Delta_1..Delta_6 its neighbours, with C_0 and the three target cells around Delta_0.
+
+1. P1 (node) lowers Delta_0 on the axis (c = 0): the node crossed is the central tip.
+   Its two raised rows, Delta_1 and Delta_3 at c = +-, are C_0's other two vertices
+   (behind the node, raised to eject), so C_0 = (Delta_0, Delta_1, Delta_3); the two
+   lowered rows Delta_4, Delta_6 are the opposite cell C_2's far vertices.
+2. P0 (edge) moves Delta_0 and Delta_1 apart in c (-15, +15 mm) at the same a: they are
+   the shared edge, Delta_1 on the left of travel (+c). Delta_3 (c = 0, raised, moved
+   back) is C_0's vertex behind the object, consistent with step 1; Delta_2 (c = 0,
+   lowered 30 mm) is C_1's far vertex, so the object descends into C_1. Hence Delta_2
+   is the neighbour of Delta_0 next to Delta_1 on the side away from Delta_3.
+3. Going round Delta_0 the neighbours therefore run Delta_3, Delta_1, Delta_2, and the
+   opposite pair of (Delta_3, Delta_1), i.e. C_2's far vertices, is (Delta_4, Delta_6).
+   P2 names Delta_5 and Delta_6 in C_3 (two cells round Delta_0 from C_0, the other way
+   from C_1): the full order is Delta_3, Delta_1, Delta_2, Delta_4, Delta_6, Delta_5.
+   Step 2 fixes the sense: with Delta_1 on the left of P0's travel the order is
+   clockwise, so in the table's own variant P2 turns counter-clockwise about Delta_0,
+   which lies on its left (+c), as the caption says ("c_hat taken toward Delta_0").
+4. The physics checks out: in P1 the rear vertices Delta_1 (c = +d/2) and Delta_3
+   (c = -d/2) move outward (+10, -10 mm in c) and up (strain ejects), the front vertices
+   Delta_4 (c = +d/2) and Delta_6 (c = -d/2) move inward and down (slack captures), as
+   the paper describes; in P2 the rear vertex Delta_1 gets P0's rear row (-5, 0, +15),
+   the far vertex Delta_6 gets P0's far row (-10, 0, -30), and Delta_3 and Delta_5 (the
+   corridor edge opposite the pivot) both move 20 mm radially away from Delta_0
+   ((-10, -17.3) and (+10, -17.3) mm are 20 mm along their directions from Delta_0)
+   while Delta_0 moves 20 mm the other way: the corridor between C_0 and C_3 is opened,
+   like P0's spread edge.
+
+Each row of ``assets/primitives.toml`` stores the neutral position of its delta in the
+primitive frame (units of d, from C_0's centroid); ``CellPrimitives`` maps a row to the
+lattice tip at that position for every source cell and target (the lattice symmetry).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from control.config import ConfigError, Field, asset_path, load_toml, read_section
+from control.fields import CyclicField, QuasiStaticField
+from control.kinematics import ArrayGeometry
+
+__all__ = [
+    "CellPrimitive",
+    "CellPrimitiveSpec",
+    "CellPrimitives",
+    "PrimitiveRow",
+    "hold_until",
+    "load_cell_primitives",
+    "ring_cyclic",
+    "ring_parabola",
+    "ring_tilt",
+]
+
+TARGET_KINDS = ("edge", "node", "deflect")
+
+_HEADER = [
+    Field("name", "str", ""),
+    Field("target", "str", ""),
+]
+_ROW = [
+    Field("label", "str", ""),
+    Field("position", "floats", "fraction of d", low=-5.0, high=5.0, length=2),
+    Field("offset", "floats", "m", low=-0.2, high=0.2, length=3),
+]
+
+
+# --- ring primitives -----------------------------------------------------------------
+def _ring(geometry: ArrayGeometry, centre_tip: int, ring: int) -> np.ndarray:
+    if not 0 <= int(centre_tip) < geometry.n_tips:
+        raise ValueError(f"centre_tip must be a tip index in [0, {geometry.n_tips}), "
+                         f"got {centre_tip}")
+    if int(ring) < 1:
+        raise ValueError(f"ring order n must be >= 1, got {ring}")
+    return geometry.ring(int(centre_tip), int(ring))
+
+
+def ring_tilt(geometry: ArrayGeometry, centre_tip: int, toward_tip: int, *, slope: float,
+              ring: int = 1, heave: float = 0.0) -> QuasiStaticField:
+    """Tilt R_n(centre_tip) down toward the neighbouring node ``toward_tip``.
+
+    slope: surface gradient g (m/m, > 0): the neighbour is lowered by ``slope * d``.
+    heave: extra uniform height of the ring (m). Returns a ``QuasiStaticField`` confined
+    to the ring (``.displacement(geometry)`` gives ``(n_tips, 3)`` m).
+    """
+    tips = _ring(geometry, centre_tip, ring)
+    if not geometry.adjacency[int(centre_tip), int(toward_tip)]:
+        raise ValueError(f"toward_tip {toward_tip} is not a neighbour of tip {centre_tip}")
+    if not np.isfinite(slope) or slope <= 0:
+        raise ValueError(f"slope must be a gradient > 0 (m/m), got {slope}")
+    centre = geometry.lattice_xy[int(centre_tip)]
+    direction = geometry.lattice_xy[int(toward_tip)] - centre
+    return QuasiStaticField.from_modes(tilt_x=-float(slope), heave=float(heave), centre=centre,
+                                       direction=direction, tips=tips)
+
+
+def ring_parabola(geometry: ArrayGeometry, centre_tip: int, *, curvature: float,
+                  ring: int = 1, anchor: str = "rim") -> QuasiStaticField:
+    """Parabola on R_n(centre_tip): kappa > 0 collects toward the centre, < 0 disperses.
+
+    curvature: kappa (1/m). anchor: "rim" (the ring edge, r = n d, stays at neutral height,
+    the centre moves by -kappa (n d)^2 / 2) or "centre" (the centre stays put).
+    """
+    tips = _ring(geometry, centre_tip, ring)
+    if not np.isfinite(curvature) or curvature == 0:
+        raise ValueError(f"curvature must be finite and non-zero (1/m), got {curvature}")
+    if anchor not in ("rim", "centre"):
+        raise ValueError(f"anchor must be 'rim' or 'centre', got {anchor!r}")
+    heave = -0.5 * curvature * (ring * geometry.pitch) ** 2 if anchor == "rim" else 0.0
+    return QuasiStaticField.from_modes(parabola=float(curvature), heave=heave,
+                                       centre=geometry.lattice_xy[int(centre_tip)], tips=tips)
+
+
+def ring_cyclic(geometry: ArrayGeometry, centre_tip: int, field: CyclicField, *,
+                ring: int = 1) -> CyclicField:
+    """The cyclic field ``field`` confined to R_n(centre_tip)."""
+    return dataclasses.replace(field, tips=_ring(geometry, centre_tip, ring))
+
+
+# --- cell primitive tables -------------------------------------------------------------
+@dataclass(frozen=True)
+class PrimitiveRow:
+    """One row of Table II: delta ``label`` at neutral position ``position`` (a, c) in units
+    of d from C_0's centroid, commanded to ``offset`` (a, c, z) m in the primitive frame."""
+
+    label: str
+    position: np.ndarray
+    offset: np.ndarray
+
+
+@dataclass(frozen=True)
+class CellPrimitiveSpec:
+    """A cell primitive as tuned once (paper Table II): ``key`` ("P0"), ``name``
+    ("edge"), ``target`` (which neighbour table: "edge", "node" or "deflect")."""
+
+    key: str
+    name: str
+    target: str
+    rows: tuple[PrimitiveRow, ...]
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(r.label for r in self.rows)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([r.position for r in self.rows])
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return np.array([r.offset for r in self.rows])
+
+
+def load_cell_primitives(path: str | Path | None = None) -> dict[str, CellPrimitiveSpec]:
+    """Read ``assets/primitives.toml`` (default) into ``{"P0": spec, ...}``."""
+    table, source = load_toml(asset_path("primitives.toml") if path is None else path)
+    specs: dict[str, CellPrimitiveSpec] = {}
+    for key, section in table.items():
+        if not isinstance(section, dict):
+            raise ConfigError(f"{source}: [{key}] must be a table")
+        raw_rows = section.get("delta")
+        head = read_section({key: {k: v for k, v in section.items() if k != "delta"}}, key,
+                            _HEADER, source=source)
+        if head["target"] not in TARGET_KINDS:
+            raise ConfigError(f"{source}: [{key}].target: expected one of {TARGET_KINDS}, "
+                              f"got {head['target']!r}")
+        if not isinstance(raw_rows, list) or not raw_rows:
+            raise ConfigError(f"{source}: [{key}] needs at least one [[{key}.delta]] row")
+        rows = []
+        for n, raw in enumerate(raw_rows):
+            where = f"{key}.delta #{n + 1}"
+            vals = read_section({where: raw}, where, _ROW, source=source)
+            rows.append(PrimitiveRow(vals["label"], np.array(vals["position"]),
+                                     np.array(vals["offset"])))
+        labels = [r.label for r in rows]
+        if len(set(labels)) != len(labels):
+            raise ConfigError(f"{source}: [{key}] repeats a delta label: {labels}")
+        specs[key] = CellPrimitiveSpec(key, head["name"], head["target"], tuple(rows))
+    if not specs:
+        raise ConfigError(f"{source}: no primitives defined")
+    return specs
+
+
+@dataclass(frozen=True)
+class CellPrimitive:
+    """One cell primitive placed on the lattice.
+
+    key: "P0" / "P1" / "P2". source_cell, target_cell: cell indices. tips ``(k,)`` int: the
+    lattice tip of each table row (``labels``). offsets ``(k, 3)`` m: their commanded
+    offsets from neutral, array frame. a_hat, c_hat ``(2,)``: the primitive frame.
+    """
+
+    key: str
+    source_cell: int
+    target_cell: int
+    labels: tuple[str, ...]
+    tips: np.ndarray
+    offsets: np.ndarray
+    a_hat: np.ndarray
+    c_hat: np.ndarray
+
+    def displacement(self, geometry: ArrayGeometry, *, scale: float = 1.0) -> np.ndarray:
+        """``(n_tips, 3)`` m: the primitive's pose as displacements (0 for other tips),
+        optionally scaled (``scale`` is a fraction)."""
+        disp = np.zeros((geometry.n_tips, 3))
+        disp[self.tips] = scale * self.offsets
+        return disp
+
+    def targets(self, geometry: ArrayGeometry, *, scale: float = 1.0) -> np.ndarray:
+        """``(n_tips, 3)`` m, array frame: tip targets of the pose (before projection)."""
+        return geometry.neutral_tips + self.displacement(geometry, scale=scale)
+
+
+class CellPrimitives:
+    """The cell primitives mapped by symmetry onto every cell of an array.
+
+    For each primitive key, ``tips[key]`` and ``offsets[key]`` hold, for every source cell
+    and target slot, the lattice tips and array-frame offsets of its rows; ``targets[key]``
+    the target cell (-1 where the neighbour does not exist). Slots: P0/P1 ``(n_cells, 3)``
+    indexed by the edge/vertex k of ``ArrayGeometry.cell_edge_neighbours`` /
+    ``cell_node_neighbours``; P2 ``(n_cells, 3, 2)`` by vertex k and variant (0 = the
+    table's counter-clockwise turn, 1 = its mirror), as ``cell_deflect_neighbours``.
+    """
+
+    def __init__(self, geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec] | None = None):
+        self.geometry = geometry
+        self.specs = load_cell_primitives() if specs is None else dict(specs)
+        self.tips: dict[str, np.ndarray] = {}
+        self.offsets: dict[str, np.ndarray] = {}
+        self.targets: dict[str, np.ndarray] = {}
+        self.frames: dict[str, np.ndarray] = {}
+        for key, spec in self.specs.items():
+            self._map(key, spec)
+
+    def _neighbour_table(self, target: str) -> np.ndarray:
+        g = self.geometry
+        return {"edge": g.cell_edge_neighbours, "node": g.cell_node_neighbours,
+                "deflect": g.cell_deflect_neighbours}[target]
+
+    def _map(self, key: str, spec: CellPrimitiveSpec) -> None:
+        g = self.geometry
+        targets = self._neighbour_table(spec.target)  # (C, 3) or (C, 3, 2)
+        extra = targets.ndim - 2
+        valid = targets >= 0
+        src = np.arange(g.n_cells).reshape((-1,) + (1,) * (extra + 1))
+        src = np.broadcast_to(src, targets.shape)
+        c_src = g.cell_centroids[src]
+        c_dst = g.cell_centroids[np.where(valid, targets, 0)]
+        step = c_dst - c_src
+        norm = np.linalg.norm(step, axis=-1, keepdims=True)
+        a_hat = np.where(valid[..., None], step / np.where(norm > 0, norm, 1.0), [1.0, 0.0])
+        c_hat = np.stack([-a_hat[..., 1], a_hat[..., 0]], axis=-1)  # z x a
+        if spec.target == "deflect":
+            # c_hat toward the pivot Delta_0 = vertex k of the source cell (Table II caption).
+            vertex = np.arange(3).reshape((1, 3) + (1,) * extra)
+            pivot = g.lattice_xy[g.cells[src, np.broadcast_to(vertex, targets.shape)]]
+            side = np.sign(np.sum((pivot - c_src) * c_hat, axis=-1, keepdims=True))
+            c_hat = c_hat * np.where(side == 0, 1.0, side)
+        d = g.pitch
+        pos = spec.positions  # (k, 2) units of d
+        points = (c_src[..., None, :] + d * (pos[:, 0, None] * a_hat[..., None, :]
+                                             + pos[:, 1, None] * c_hat[..., None, :]))
+        dist = np.linalg.norm(points[..., None, :] - g.lattice_xy, axis=-1)  # (..., k, n)
+        tips = np.argmin(dist, axis=-1)
+        miss = np.min(dist, axis=-1) > 0.05 * d
+        if np.any(miss & valid[..., None]):
+            raise ConfigError(f"primitives: [{key}] row positions do not land on lattice tips "
+                              "for every cell; positions must be neutral tip positions in "
+                              "units of d from C_0's centroid")
+        off = spec.offsets  # (k, 3)
+        world_xy = off[:, 0, None] * a_hat[..., None, :] + off[:, 1, None] * c_hat[..., None, :]
+        offsets = np.concatenate([world_xy, np.broadcast_to(off[:, 2, None], world_xy.shape[:-1]
+                                                            + (1,))], axis=-1)
+        self.tips[key] = np.where(valid[..., None], tips, -1)
+        self.offsets[key] = np.where(valid[..., None, None], offsets, 0.0)
+        self.targets[key] = targets
+        self.frames[key] = np.stack([a_hat, c_hat], axis=-2)
+
+    # --- queries ---------------------------------------------------------------------
+    def get(self, key: str, source_cell: int, slot: int, variant: int | None = None
+            ) -> CellPrimitive:
+        """Primitive ``key`` from ``source_cell`` through slot ``slot`` (edge or vertex k),
+        P2 also ``variant`` (0 or 1). Raises ValueError if that target does not exist."""
+        if key not in self.specs:
+            raise ValueError(f"unknown cell primitive {key!r}; have {sorted(self.specs)}")
+        index = (int(source_cell), int(slot))
+        if self.targets[key].ndim == 3:
+            if variant is None:
+                raise ValueError(f"{key} needs variant=0 (table) or 1 (mirror)")
+            index += (int(variant),)
+        target = int(self.targets[key][index])
+        if target < 0:
+            raise ValueError(f"{key} from cell {source_cell} slot {slot}"
+                             f"{'' if variant is None else f' variant {variant}'} leaves the array")
+        a_hat, c_hat = self.frames[key][index]
+        return CellPrimitive(key, int(source_cell), target, self.specs[key].labels,
+                             self.tips[key][index].copy(), self.offsets[key][index].copy(),
+                             a_hat.copy(), c_hat.copy())
+
+    def moves(self, source_cell: int) -> list[tuple[str, int, int | None, int]]:
+        """Every primitive available from ``source_cell``: ``(key, slot, variant, target)``."""
+        out = []
+        for key, targets in self.targets.items():
+            t = targets[int(source_cell)]
+            for index in zip(*np.nonzero(t >= 0), strict=True):
+                slot = int(index[0])
+                variant = int(index[1]) if t.ndim == 2 else None
+                out.append((key, slot, variant, int(t[index])))
+        return out
+
+    def for_transfer(self, source_cell: int, target_cell: int, *, key: str | None = None
+                     ) -> CellPrimitive:
+        """The primitive (of kind ``key``, or the first that fits in P0, P1, P2 order) that
+        moves an object from ``source_cell`` to ``target_cell``."""
+        for k, slot, variant, target in self.moves(source_cell):
+            if target == int(target_cell) and (key is None or k == key):
+                return self.get(k, source_cell, slot, variant)
+        raise ValueError(f"no cell primitive{'' if key is None else ' ' + key} moves cell "
+                         f"{source_cell} to cell {target_cell}")
+
+    def displacement(self, key: str, source_cells, slots, variants=None) -> np.ndarray:
+        """Batched poses: ``(n_envs, n_tips, 3)`` m for ``source_cells``, ``slots`` (and P2
+        ``variants``) ``(n_envs,)`` int. Every requested target must exist."""
+        src = np.atleast_1d(np.asarray(source_cells, dtype=int))
+        slot = np.broadcast_to(np.asarray(slots, dtype=int), src.shape)
+        index = (src, slot)
+        if self.targets[key].ndim == 3:
+            if variants is None:
+                raise ValueError(f"{key} needs variants (0 = table, 1 = mirror)")
+            index += (np.broadcast_to(np.asarray(variants, dtype=int), src.shape),)
+        if np.any(self.targets[key][index] < 0):
+            raise ValueError(f"{key}: some requested transfers leave the array")
+        tips = self.tips[key][index]  # (n_envs, k)
+        offsets = self.offsets[key][index]  # (n_envs, k, 3)
+        disp = np.zeros((src.shape[0], self.geometry.n_tips, 3))
+        env = np.broadcast_to(np.arange(src.shape[0])[:, None], tips.shape)
+        disp[env, tips] = offsets
+        return disp
+
+
+# --- holding a pose until the tracker confirms ----------------------------------------
+def hold_until(array, tip_targets: np.ndarray, done: Callable[[object], np.ndarray], *,
+               timeout: float, poll: float = 0.2) -> tuple[np.ndarray, float]:
+    """Command ``tip_targets (n_envs, n_tips, 3)`` m and hold them, checking every ``poll`` s
+    until ``done(array.read_objects()) -> (n_envs,) bool`` holds for every env or
+    ``timeout`` s pass (paper: "the pose is held until tracking confirms traversal").
+
+    ``array`` is a ``control.array.Array``. Returns ``(done (n_envs,), elapsed s)``.
+    """
+    if not (np.isfinite(timeout) and timeout > 0 and np.isfinite(poll) and poll > 0):
+        raise ValueError(f"timeout and poll must be > 0 (s), got {timeout}, {poll}")
+    array.command(tip_targets)
+    elapsed = 0.0
+    ok = np.asarray(done(array.read_objects()), dtype=bool)
+    while not np.all(ok) and elapsed < timeout - 1e-12:
+        dt = min(poll, timeout - elapsed)
+        array.wait(dt)
+        elapsed += dt
+        ok = ok | np.asarray(done(array.read_objects()), dtype=bool)
+    return ok, elapsed
