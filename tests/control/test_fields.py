@@ -272,3 +272,38 @@ def test_cyclic_field_local_and_ramp():
     np.testing.assert_allclose(disp[1], 0.5 * full.displacement(GEOMETRY, 0.25))
     with pytest.raises(ValueError, match="Hz"):
         F.CyclicField(stroke, field.directions, field.phase, frequency=0.0)
+
+
+# --- `waves field` option handling (no simulator needed) --------------------------------
+@pytest.mark.parametrize("mode", ["heave", "rotation", "shear_xy", "wave", "gait", "ring-tilt",
+                                  "ring-parabola", "P0", "P1", "P2"])
+def test_field_cli_builds_every_kind(mode):
+    import argparse
+
+    from control import field_cli
+
+    parser = argparse.ArgumentParser()
+    field_cli.add_arguments(parser)
+    args = parser.parse_args(["--mode", mode, "--heading", "30"])
+    args.centre = list(CENTRE + 0.003)
+    displacement_at, text = field_cli.build_field(args, GEOMETRY)
+    disp = displacement_at(0.7)
+    assert disp.shape == (GEOMETRY.n_tips, 3) and np.all(np.isfinite(disp))
+    assert np.abs(disp).max() > 0 and text
+
+
+def test_field_cli_wave_defaults_to_lambda_min_and_refuses_aliasing():
+    import argparse
+
+    from control import field_cli
+
+    parser = argparse.ArgumentParser()
+    field_cli.add_arguments(parser)
+    args = parser.parse_args(["--mode", "wave", "--heading", "90"])
+    args.centre = list(CENTRE)
+    _, text = field_cli.build_field(args, GEOMETRY)
+    assert f"{np.sqrt(3) * D * 1e3:.1f} mm" in text
+    args = parser.parse_args(["--mode", "wave", "--wavelength", "0.05"])
+    args.centre = list(CENTRE)
+    with pytest.raises(F.AliasingError):
+        field_cli.build_field(args, GEOMETRY)

@@ -260,3 +260,21 @@ def test_hold_until_confirms_or_times_out():
     ok, elapsed = hold_until(arr, targets, lambda o: o.position[:, 0, 0] >= 0.03,
                              timeout=0.2, poll=0.05)
     assert ok.tolist() == [False, True] and elapsed == pytest.approx(0.2)
+
+
+def test_play_records_trajectory():
+    from control.field_cli import play
+
+    arr = _ScriptedArray()
+    seen = []
+
+    def field(t):
+        seen.append(t)
+        return np.zeros((GEOMETRY.n_tips, 3))
+
+    traj = play(arr, field, duration=0.5, control_dt=0.1)
+    assert seen == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    assert traj.positions.shape == (6, 2, 1, 3) and traj.rho.shape == (5, 2)
+    np.testing.assert_allclose(traj.displacement[:, 0, 0], [0.05, 0.10])
+    np.testing.assert_allclose(traj.speed()[:, 0], [0.1, 0.2])
+    np.testing.assert_allclose(traj.heading(), 0.0)
