@@ -44,7 +44,8 @@ Object
     joint, starting at rest just above the centre of the footprint, touching the flex
     with Coulomb friction ``friction`` (condim 3).
 Physics
-    ``timestep`` 0.5 ms (2 kHz, the paper's rate), ``integrator="discrete"``, Newton solver,
+    ``timestep`` 0.5 ms (2 kHz, the paper's rate), ``integrator="discrete"``, CG solver
+    (the faster of the two MuJoCo allows with flex here; ``solver="Newton"`` selectable),
     elliptic friction cones. MuJoCo 4.0.1's documentation (modeling.rst, 'Deformables')
     says flex elasticity *requires* ``discrete``: ``implicit`` and ``implicitfast`` raise
     an error with it, ``Euler`` integrates it explicitly and "needs sub-millisecond
@@ -361,7 +362,11 @@ class MujocoFlexBatch:
       tip_mass: mass of each tip body (kg).
       flex_radius: collision radius of the membrane triangles (m); the contact surface is
         this far above the mid-surface the nodes describe.
-      solver_tolerance, solver_iterations: MuJoCo's Newton solver settings.
+      solver: MuJoCo constraint solver, "CG" (default) or "Newton". On this scene CG
+        steps the box-on-membrane case about twice as fast as Newton (0.8-0.95 ms
+        against 1.5-2.4 ms per step, MuJoCo 4.0.1, one core) and equally fast without the
+        box, so the comparison uses MuJoCo's faster setting.
+      solver_tolerance, solver_iterations: the solver's tolerance and iteration cap.
       bending: add MuJoCo's Kirchhoff shell bending (``elastic2d="both"``); off by default
         (``"stretch"``, a pure membrane): at 0.4 mm the plate rigidity is negligible next to
         the membrane tension, and the hinge terms more than double MuJoCo's step cost.
@@ -389,6 +394,7 @@ class MujocoFlexBatch:
         servo_stiffness: float = 1.0e6,
         tip_mass: float = 0.01,
         flex_radius: float = 1.0e-3,
+        solver: str = "CG",
         solver_tolerance: float = 1e-6,
         solver_iterations: int = 100,
         bending: bool = False,
@@ -420,6 +426,10 @@ class MujocoFlexBatch:
         self.friction = float(friction)
         self.timestep = float(timestep)
         self.integrator = integrator
+        if solver not in ("CG", "Newton"):
+            raise ValueError(f"solver must be 'CG' or 'Newton' (flex supports no other), "
+                             f"got {solver!r}")
+        self.solver = solver
         self.servo_time_constant = float(servo_time_constant if servo_time_constant is not None
                                          else self.geometry.config.servo_time_constant)
         if not (math.isfinite(self.servo_time_constant) and self.servo_time_constant > 0):
@@ -449,7 +459,7 @@ class MujocoFlexBatch:
             '<mujoco model="making_waves_flex">',
             '  <compiler autolimits="true"/>',
             f'  <option timestep="{self.timestep:.9g}" integrator="{self.integrator}" '
-            f'solver="Newton" cone="elliptic" tolerance="{tolerance:.3g}" '
+            f'solver="{self.solver}" cone="elliptic" tolerance="{tolerance:.3g}" '
             f'iterations="{int(iterations)}" gravity="0 0 -9.81"/>',
             '  <size memory="64M"/>',
             '  <worldbody>',

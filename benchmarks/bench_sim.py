@@ -1,0 +1,285 @@
+"""Simulator throughput: our Warp solver against MuJoCo flex, same scene, same run, one core.
+
+Standard scene (issue 3): the paper's array from ``assets/array.toml``, d/2 membrane mesh,
+one 50 mm box of 50 g resting near the centre, a vertical travelling wave of 10 mm
+amplitude (wavelength 0.2 m along +x, 1 Hz, ramped in over 0.2 s), tip targets updated
+every ``--control-dt`` s (0.2 s = the paper's 5 Hz policy rate). Both simulators run from
+rest after a short untimed warm-up (which also JIT-compiles Warp's kernels).
+
+Our side: ``membrane_sim.sim.MembraneArraySim`` with the full default model (the
+nylon-spandex fabric from ``load_fabric()``, default ``SimConfig`` - its production time
+step, locks, domes, contact), ``device="cpu"``. MuJoCo side:
+``membrane_sim.mujoco_flex.MujocoFlexBatch`` (flex at 21.65 mm, lagged servo tips, 0.5 ms,
+``integrator="discrete"``, one ``MjData`` per env stepped in turn).
+
+One core: the process pins itself to one CPU core (``sched_setaffinity``) and sets
+OMP/OpenBLAS/MKL thread counts to 1 before numpy is imported; Warp's CPU kernels and
+``mj_step`` are single-threaded anyway.
+
+Figures per configuration (n_envs in ``--envs``, with and without the object):
+  us/0.5ms     wall microseconds per 0.5 ms of simulated time for the whole batch
+  us/0.5ms/env the same divided by n_envs (the per-core cost of one env)
+  RTF          simulated seconds per wall second for each env (batch advances together)
+  env-RTF      n_envs x RTF (env-seconds per wall second on this core)
+  ratio        MuJoCo's us/0.5ms divided by ours (how many times faster ours is)
+plus ours on the d/4 mesh (object, one env) and its cost relative to d/2.
+
+Run: python benchmarks/bench_sim.py [--quick] [--sim-seconds 2] [--envs 1 8 64]
+Last line: RESULT {"us_per_sim_step": ..., "rtf": ..., "mujoco_us_per_sim_step": ...,
+"ratio_vs_mujoco": ..., "us_per_sim_step_d4": ...} for the standard scene with the object,
+one env, one core (null where a side could not run; the reason is printed above).
+"""
+
+from __future__ import annotations
+
+import _common
+
+_common.limit_threads(1)
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from control.kinematics import ArrayGeometry  # noqa: E402
+
+STEP = 5e-4  # the unit of simulated time the figures are quoted per (s): 2 kHz
+
+
+# --------------------------------------------------------------------------------------
+# The two simulators behind one small interface
+# --------------------------------------------------------------------------------------
+class OursRunner:
+    """``membrane_sim.sim.MembraneArraySim``, full default model, CPU."""
+
+    label = "ours"
+
+    def __init__(self, geometry, n_envs, with_object, *, divisor=2, edge=0.05, mass=0.05):
+        from membrane_sim.bodies import RigidObject
+        from membrane_sim.fabric import load_fabric
+        from membrane_sim.sim import MembraneArraySim
+
+        objects = [RigidObject.box(edge, mass_kg=mass)] if with_object else []
+        self.sim = MembraneArraySim(geometry, load_fabric(), objects=objects, n_envs=n_envs,
+                                    device="cpu", divisor=divisor)
+        self.with_object = with_object
+        self.physics_dt = float(self.sim.physics_dt)
+
+    def describe(self) -> str:
+        cfg = getattr(self.sim, "config", None)
+        return f"physics_dt {self.physics_dt * 1e3:.3g} ms, config {cfg}"
+
+    def reset(self):
+        self.sim.reset()
+
+    def step(self, targets, duration):
+        self.sim.step(targets, duration)
+
+    def object_xy(self):
+        if not self.with_object:
+            return None
+        return np.asarray(self.sim.state().object_pos)[:, 0, :2].copy()
+
+
+class MujocoRunner:
+    """``membrane_sim.mujoco_flex.MujocoFlexBatch``."""
+
+    label = "mujoco"
+
+    def __init__(self, geometry, n_envs, with_object, *, edge=0.05, mass=0.05):
+        from membrane_sim.mujoco_flex import MujocoFlexBatch
+
+        self.sim = MujocoFlexBatch(geometry, n_envs, with_object=with_object,
+                                   object_edge=edge, object_mass=mass, timestep=STEP)
+        self.with_object = with_object
+        self.physics_dt = self.sim.timestep
+
+    def describe(self) -> str:
+        m = self.sim.material
+        return (f"timestep {self.sim.timestep * 1e3:.3g} ms, integrator {self.sim.integrator}, "
+                f"{self.sim.mesh.n_nodes} nodes, E t = {m.membrane_stiffness:.3g} N/m, "
+                f"nu = {m.poisson_ratio:g} ({m.source})")
+
+    def reset(self):
+        self.sim.reset()
+
+    def step(self, targets, duration):
+        self.sim.step(targets, duration)
+
+    def object_xy(self):
+        if not self.with_object:
+            return None
+        return self.sim.object_pose()[0][:, :2].copy()
+
+
+RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner}
+
+
+# --------------------------------------------------------------------------------------
+# Timing
+# --------------------------------------------------------------------------------------
+def run_config(kind, geometry, n_envs, with_object, sim_seconds, control_dt, warmup, *,
+               divisor=2):
+    """Build, warm up, then time ``sim_seconds`` of the wave. Returns a dict of figures."""
+    kwargs = {"divisor": divisor} if kind == "ours" else {}
+    t_build = time.perf_counter()
+    runner = RUNNERS[kind](geometry, n_envs, with_object, **kwargs)
+    build_s = time.perf_counter() - t_build
+    runner.reset()
+    n_ctrl_warm = max(1, int(round(warmup / control_dt)))
+    n_ctrl = max(1, int(round(sim_seconds / control_dt)))
+
+    def targets_at(t):
+        one = _common.travelling_wave(geometry, t)
+        return np.broadcast_to(one, (n_envs,) + one.shape).copy()
+
+    t = 0.0
+    for _ in range(n_ctrl_warm):  # untimed: settles the object, compiles kernels
+        runner.step(targets_at(t), control_dt)
+        t += control_dt
+    start_xy = runner.object_xy()
+    commands = [targets_at(t + i * control_dt) for i in range(n_ctrl)]
+    watch = _common.Stopwatch()
+    with watch:
+        for c in commands:
+            runner.step(c, control_dt)
+    wall = watch.elapsed
+    simulated = n_ctrl * control_dt
+    end_xy = runner.object_xy()
+    travel = (float(np.linalg.norm(end_xy - start_xy, axis=-1).mean())
+              if start_xy is not None else math.nan)
+    us = wall / (simulated / STEP) * 1e6
+    return {
+        "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": divisor,
+        "simulated_s": simulated, "wall_s": wall, "build_s": build_s,
+        "us_per_sim_step": us, "us_per_sim_step_per_env": us / n_envs,
+        "rtf": simulated / wall, "env_rtf": n_envs * simulated / wall,
+        "travel_mm": travel * 1e3, "describe": runner.describe(),
+    }
+
+
+def seconds_for(n_envs, sim_seconds, control_dt):
+    """Simulated time for a batch: ``sim_seconds`` for one env, less for big batches
+    (the per-env cost is what is compared), never under two control periods."""
+    s = sim_seconds * min(1.0, 8.0 / n_envs) if n_envs > 1 else sim_seconds
+    return max(2 * control_dt, control_dt * math.ceil(s / control_dt - 1e-9))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: 0.4 s simulated, n_envs 1 and 8")
+    ap.add_argument("--sim-seconds", type=float, default=2.0,
+                    help="simulated time timed per configuration for one env (s); batches "
+                         "above 8 envs run 8/n_envs of it")
+    ap.add_argument("--envs", type=int, nargs="+", default=None,
+                    help="batch sizes to time (count); default 1 8 64")
+    ap.add_argument("--control-dt", type=float, default=0.2,
+                    help="time between tip-target updates (s); 0.2 = the paper's 5 Hz")
+    ap.add_argument("--warmup", type=float, default=0.4,
+                    help="untimed simulated time before timing (s)")
+    ap.add_argument("--core", type=int, default=None,
+                    help="CPU core to pin to (index); default the last allowed core")
+    ap.add_argument("--skip-mujoco", action="store_true", help="time our simulator only")
+    ap.add_argument("--skip-ours", action="store_true", help="time MuJoCo flex only")
+    args = ap.parse_args()
+    if args.quick:
+        args.sim_seconds = min(args.sim_seconds, 0.4)
+        envs = args.envs or [1, 8]
+    else:
+        envs = args.envs or [1, 8, 64]
+    if args.control_dt <= 0 or args.sim_seconds <= 0 or args.warmup < 0:
+        ap.error("--control-dt and --sim-seconds must be > 0 s, --warmup >= 0 s")
+
+    print(_common.pin_to_one_core(args.core) + "; thread pools set to 1")
+    geometry = ArrayGeometry.default()
+    print(f"scene: {geometry.n_cols} x {geometry.n_rows} tips, "
+          f"pitch {geometry.pitch * 1e3:.2f} mm, "
+          f"d/2 mesh, box 50 mm / 50 g, wave 10 mm amplitude, 0.2 m wavelength, 1 Hz, "
+          f"targets every {args.control_dt * 1e3:.0f} ms; figures per 0.5 ms simulated")
+
+    kinds = [k for k in ("ours", "mujoco")
+             if not (k == "ours" and args.skip_ours) and not (k == "mujoco" and args.skip_mujoco)]
+    results, failed = [], {}
+    for kind in kinds:
+        for with_object in (True, False):
+            for n in envs:
+                if kind in failed:
+                    continue
+                secs = seconds_for(n, args.sim_seconds, args.control_dt)
+                try:
+                    r = run_config(kind, geometry, n, with_object, secs, args.control_dt,
+                                   args.warmup)
+                except Exception as exc:  # report and carry on with the other side
+                    failed[kind] = f"{type(exc).__name__}: {exc}"
+                    print(f"{kind}: could not run ({failed[kind]})")
+                    traceback.print_exc(limit=3)
+                    continue
+                results.append(r)
+                print(f"  {kind:6s} n_envs={n:3d} object={with_object!s:5s} "
+                      f"{r['us_per_sim_step']:10.1f} us/0.5ms  RTF {r['rtf']:8.3f}  "
+                      f"({r['simulated_s']:.2f} s simulated in {r['wall_s']:.2f} s)", flush=True)
+    d4 = None
+    if "ours" in kinds and "ours" not in failed:
+        try:
+            d4 = run_config("ours", geometry, 1, True, seconds_for(1, args.sim_seconds,
+                                                                   args.control_dt),
+                            args.control_dt, args.warmup, divisor=4)
+            print(f"  ours   d/4 mesh, object, 1 env: {d4['us_per_sim_step']:.1f} us/0.5ms")
+        except Exception as exc:
+            print(f"ours d/4: could not run ({type(exc).__name__}: {exc})")
+
+    for kind in kinds:
+        first = next((r for r in results if r["kind"] == kind), None)
+        if first:
+            print(f"{kind}: {first['describe']}")
+
+    def find(kind, n, obj):
+        return next((r for r in results
+                     if r["kind"] == kind and r["n_envs"] == n and r["object"] == obj), None)
+
+    rows = []
+    for obj in (True, False):
+        for n in envs:
+            ours, mj = find("ours", n, obj), find("mujoco", n, obj)
+            for r in (ours, mj):
+                if r is None:
+                    continue
+                ratio = (mj["us_per_sim_step"] / ours["us_per_sim_step"]
+                         if ours and mj else math.nan)
+                rows.append([r["kind"], n, "box" if obj else "none",
+                             f"{r['us_per_sim_step']:.1f}", f"{r['us_per_sim_step_per_env']:.1f}",
+                             f"{r['rtf']:.3f}", f"{r['env_rtf']:.3f}",
+                             f"{ratio:.1f}x" if r is ours and mj else "",
+                             f"{r['travel_mm']:.1f}" if obj else ""])
+    print()
+    print("per CPU core (one pinned core):")
+    print(_common.table(rows, ["sim", "n_envs", "object", "us/0.5ms", "us/0.5ms/env", "RTF",
+                               "env-RTF", "ratio", "box travel mm"]))
+
+    ours1, mj1 = find("ours", 1, True), find("mujoco", 1, True)
+    if d4 is not None and ours1 is not None:
+        print(f"d/4 mesh: {d4['us_per_sim_step']:.1f} us/0.5ms = "
+              f"{d4['us_per_sim_step'] / ours1['us_per_sim_step']:.2f} x the d/2 cost "
+              f"(target <= 4.5 x)")
+    if ours1 and mj1:
+        print(f"targets: ours <= 30 us/0.5ms (RTF >= 16): {ours1['us_per_sim_step']:.1f} us, "
+              f"RTF {ours1['rtf']:.1f}; >= 40 x faster than MuJoCo flex: "
+              f"{mj1['us_per_sim_step'] / ours1['us_per_sim_step']:.1f} x")
+    for kind, why in failed.items():
+        print(f"note: {kind} unavailable: {why}")
+    _common.print_result({
+        "us_per_sim_step": ours1["us_per_sim_step"] if ours1 else None,
+        "rtf": ours1["rtf"] if ours1 else None,
+        "mujoco_us_per_sim_step": mj1["us_per_sim_step"] if mj1 else None,
+        "ratio_vs_mujoco": (mj1["us_per_sim_step"] / ours1["us_per_sim_step"]
+                            if ours1 and mj1 else None),
+        "us_per_sim_step_d4": d4["us_per_sim_step"] if d4 else None,
+    })
+
+
+if __name__ == "__main__":
+    main()
