@@ -49,9 +49,13 @@ Physics
     elliptic friction cones. MuJoCo 4.0.1's documentation (modeling.rst, 'Deformables')
     says flex elasticity *requires* ``discrete``: ``implicit`` and ``implicitfast`` raise
     an error with it, ``Euler`` integrates it explicitly and "needs sub-millisecond
-    timesteps", while under ``discrete`` "1-4 ms is typical". So ``discrete`` is the only
-    usable implicit choice; the docs do not say it is limited to 2 kHz, and we run it at
-    2 kHz because the paper did (``tests/membrane_sim/test_mujoco_flex.py`` runs it there).
+    timesteps", while under ``discrete`` "1-4 ms is typical". Measured on this scene
+    (MuJoCo 4.0.1, 1 s of the benchmark wave with the box): ``implicitfast`` is rejected
+    at build; ``Euler`` diverges within 10 ms at 0.5 ms (even with a 500x softer servo)
+    and is stable at 0.1 ms; ``discrete`` is stable at 0.5, 1, 2 and 4 ms, the box ending
+    within 0.13 mm of the 0.5 ms run at 1 and 2 ms but 8 mm off (sunk into the softened
+    contact) at 4 ms. So ``discrete`` is the integrator that makes 2 kHz work, but it is
+    not limited to 2 kHz; we run 2 kHz because the paper did.
 
 Public API
 ----------

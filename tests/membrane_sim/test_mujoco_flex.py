@@ -204,3 +204,14 @@ def test_bad_input_is_rejected(bare_scene, geometry):
         bare_scene.step(bad, 0.01)
     with pytest.raises(ValueError, match="object_mass"):
         MujocoFlexScene(geometry, object_mass=-1.0)
+
+
+def test_divergence_raises_naming_the_env(geometry):
+    """Explicit Euler cannot hold flex elasticity at 2 kHz (MuJoCo's docs; measured): the
+    scene must raise, naming env and time, rather than return a reset or NaN state."""
+    from membrane_sim.mujoco_flex import SimulationDiverged
+
+    scene = MujocoFlexBatch(geometry, 2, with_object=False, integrator="Euler",
+                            servo_stiffness=2e3)
+    with pytest.raises(SimulationDiverged, match=r"env 0 .*t = "):
+        scene.step(geometry.neutral_tips, 0.1)
