@@ -249,7 +249,11 @@ class HardwareArray(Array):
         start = time.monotonic()
         pending = list(self.ids)
         while pending:
-            done = self._all(lambda b, link: link.done(), ids=pending)
+            # A board answers only once its move is over: allow the whole done timeout.
+            left = max(timeout - (time.monotonic() - start), 0.0)
+            done = self._all(
+                lambda b, link, left=left: link.done(timeout=max(left, link.reply_timeout)),
+                ids=pending)
             pending = [b for b in pending if not done[b]]
             if not pending:
                 break

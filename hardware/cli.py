@@ -121,11 +121,7 @@ def _load(args):
         args.array)
     board_map = load_board_map(args.config, n_tips=geometry.n_tips)
     if args.ack_timeout is not None:
-        from dataclasses import replace
-
-        serial = replace(board_map.serial, ack_timeout=args.ack_timeout,
-                         reply_timeout=args.ack_timeout)
-        board_map = replace(board_map, serial=serial)
+        board_map = board_map.with_timeouts(args.ack_timeout)
     return geometry, board_map
 
 

@@ -43,7 +43,8 @@ from control.config import ConfigError, Field, asset_path, load_toml, read_secti
 from hardware.protocol import DEFAULT_ACK_TIMEOUT, N_MOTORS
 
 __all__ = ["SerialSettings", "BoardSpec", "BoardMap", "Calibration", "MotorCalibration",
-           "load_board_map", "load_calibration", "default_board_map_path"]
+           "load_board_map", "load_calibration", "default_board_map_path",
+           "tiled_board_map"]
 
 _SERIAL = [
     Field("vid", "int", "USB vendor id", low=0, high=0xFFFF, default=0x239A, required=False),
@@ -132,6 +133,27 @@ class BoardMap:
         flat = np.full(joints.shape[:-2] + (self.n_tips * 3,), np.nan)
         flat[..., self.flat_index.reshape(-1)] = joints.reshape(joints.shape[:-2] + (-1,))
         return flat.reshape(joints.shape[:-2] + (self.n_tips, 3))
+
+    def with_timeouts(self, ack_timeout: float, *, reply_timeout: float | None = None,
+                      done_timeout: float | None = None,
+                      poll_interval: float | None = None) -> "BoardMap":
+        """A copy with other timeouts (s); ``reply_timeout`` defaults to ``ack_timeout``."""
+        from dataclasses import replace
+
+        s = self.serial
+        serial = replace(s, ack_timeout=float(ack_timeout),
+                         reply_timeout=float(ack_timeout if reply_timeout is None
+                                             else reply_timeout),
+                         done_timeout=s.done_timeout if done_timeout is None else done_timeout,
+                         poll_interval=s.poll_interval if poll_interval is None
+                         else poll_interval)
+        for name, value in (("ack_timeout", serial.ack_timeout),
+                            ("reply_timeout", serial.reply_timeout),
+                            ("done_timeout", serial.done_timeout),
+                            ("poll_interval", serial.poll_interval)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0 s, got {value}")
+        return replace(self, serial=serial)
 
     def by_id(self, board_id: int) -> BoardSpec:
         for b in self.boards:
@@ -294,3 +316,31 @@ def load_calibration(path: str | Path, *, board_id: int | None = None) -> Calibr
                 raise _calib_error(source, f"{key}.{name}", "an integer PWM 0..255", v)
         out.append(MotorCalibration(float(db), int(m["bias_fwd"]), int(m["bias_back"])))
     return Calibration(board_id=bid, note=note, brake_at_setpoint=brake, motors=tuple(out))
+
+
+def tiled_board_map(n_cols: int, n_rows: int, ids: list[int] | None = None, *,
+                    serial: SerialSettings | None = None) -> BoardMap:
+    """A board map for an ``n_cols`` x ``n_rows`` array tiled by 2 x 2 units (both even),
+    units ordered row-major; motor m drives actuator m % 3 of slot m // 3, slots
+    (col, row), (col+1, row), (col, row+1), (col+1, row+1). ``ids`` default: the
+    emulator's board ids (``hardware.emulator.emulator_serial``). This is how
+    ``assets/hardware/boards.toml`` was laid out for the paper's 8 x 8 array."""
+    if n_cols % 2 or n_rows % 2 or n_cols < 2 or n_rows < 2:
+        raise ValueError(f"2 x 2 units tile only even arrays, got {n_cols} x {n_rows}")
+    n_boards = (n_cols // 2) * (n_rows // 2)
+    if ids is None:
+        from hardware.emulator import emulator_serial
+        from hardware.protocol import board_id_from_serial
+
+        ids = [board_id_from_serial(emulator_serial(i)) for i in range(n_boards)]
+    if len(ids) != n_boards:
+        raise ValueError(f"{n_cols} x {n_rows} needs {n_boards} board ids, got {len(ids)}")
+    motors = tuple((m // 3, m % 3) for m in range(N_MOTORS))
+    boards = []
+    for u, board_id in enumerate(ids):
+        c0, r0 = 2 * (u % (n_cols // 2)), 2 * (u // (n_cols // 2))
+        tips = (r0 * n_cols + c0, r0 * n_cols + c0 + 1, (r0 + 1) * n_cols + c0,
+                (r0 + 1) * n_cols + c0 + 1)
+        boards.append(BoardSpec(int(board_id), tips, motors, None, None))
+    return BoardMap(serial=serial or SerialSettings(), boards=tuple(boards),
+                    n_tips=n_cols * n_rows, source=f"tiled {n_cols}x{n_rows}")

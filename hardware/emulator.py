@@ -166,18 +166,32 @@ class BoardEmulator:
         self._t = now
         open_loop = self._pwm != 0
         if np.any(open_loop):
-            active = open_loop & (now < self._pwm_until)
-            self._pos = np.where(active, np.clip(
-                self._pos + ACTUATOR_SPEED * self._pwm / 255.0 * dt, 0.0, 0.1), self._pos)
-            released = open_loop & ~active
+            driven = np.clip(self._pwm_until - (now - dt), 0.0, dt)   # s under PWM
+            self._pos = np.where(open_loop, np.clip(
+                self._pos + ACTUATOR_SPEED * self._pwm / 255.0 * driven, 0.0, 0.1), self._pos)
+            released = open_loop & (now >= self._pwm_until)
             self._target = np.where(open_loop, self._pos, self._target)
             self._pwm = np.where(released, 0, self._pwm)
-        decay = math.exp(-dt / self.time_constant)
         closed = self._pwm == 0
-        self._pos = np.where(closed, self._target + (self._pos - self._target) * decay,
-                             self._pos)
-        while self._queue and self._settled():
-            self._target = self._queue.pop(0)
+        # Piecewise: a trajectory row becomes the target once the previous one settled.
+        while True:
+            step = dt
+            if self._queue:
+                step = min(dt, self._time_to_settle())
+            decay = math.exp(-step / self.time_constant)
+            self._pos = np.where(closed, self._target + (self._pos - self._target) * decay,
+                                 self._pos)
+            dt -= step
+            if self._queue and self._settled():
+                self._target = self._queue.pop(0)
+                continue
+            if dt <= 1e-12 or not self._queue:
+                break
+
+    def _time_to_settle(self) -> float:
+        """Time (s) until every motor is within its deadband of the current target."""
+        ratio = float(np.max(np.abs(self._pos - self._target) / self.deadband))
+        return self.time_constant * math.log(ratio) * (1 + 1e-9) + 1e-9 if ratio > 1 else 0.0
 
     def _settled(self) -> bool:
         return bool(np.all(np.abs(self._pos - self._target) <= self.deadband))
@@ -297,12 +311,13 @@ class BoardEmulator:
             if len(values) != N_MOTORS or not self._check_joints(values):
                 self._ack(fail, kind)
                 return 0.0
-            self._ack(ok, kind)
             with self._lock:
                 self._queue = []
                 self._pwm[:] = 0
                 self._target = np.asarray(values, dtype=float)
-                return self._move_duration()
+                busy = self._move_duration()
+            self._ack(ok, kind)
+            return busy
         if inner == "traj":
             values = list(joint.traj.joint_pos)
             rows = len(values) // N_MOTORS
@@ -310,38 +325,40 @@ class BoardEmulator:
                     or not self._check_joints(values)):
                 self._ack(fail, kind)
                 return 0.0
-            self._ack(ok, kind)
             table = np.asarray(values, dtype=float).reshape(rows, N_MOTORS)
             with self._lock:
                 self._pwm[:] = 0
                 self._target = table[0]
                 self._queue = list(table[1:])
-                return self._move_duration()
-        if inner == "stop":
+                busy = self._move_duration()
             self._ack(ok, kind)
+            return busy
+        if inner == "stop":
             with self._lock:           # hold where we are
                 self._queue = []
                 self._pwm[:] = 0
                 self._target = self._pos.copy()
+            self._ack(ok, kind)
             return 0.0
         if inner == "reset":
-            self._ack(ok, kind)
             with self._lock:
                 self._queue = []
                 self._pwm[:] = 0
                 self._target = np.full(N_MOTORS, self.home)
-            return 0.0
+                busy = self._move_duration()
+            self._ack(ok, kind)
+            return busy
         if inner == "set_pwm":
             c = joint.set_pwm
             if c.motor_index >= N_MOTORS or abs(c.pwm) > 255:
                 self._ack(fail, kind)
                 return 0.0
-            self._ack(ok, kind)
             with self._lock:
                 self._queue = []
                 self._pwm[c.motor_index] = c.pwm
                 ms = c.duration_ms or DEFAULT_PWM_MS
                 self._pwm_until[c.motor_index] = time.monotonic() + ms / 1000.0
+            self._ack(ok, kind)
             return 0.0
         if inner == "set_config":
             c = joint.set_config

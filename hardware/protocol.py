@@ -49,7 +49,7 @@ __all__ = [
     "MIN_EXTENSION", "MAX_EXTENSION", "BROADCAST_ID", "DEFAULT_ACK_TIMEOUT",
     "pb", "crc16", "encode_frame", "decode_frame", "FrameReader", "FrameError",
     "UnsafeCommandError", "BoardError", "AckTimeoutError", "NackError", "CrcBurstError",
-    "BoardSilentError", "board_id_from_serial", "check_joint_values",
+    "BoardSilentError", "fnv1a32", "board_id_from_serial", "check_joint_values",
     "encode_message", "decode_message", "move_message", "trajectory_message",
     "stop_message", "reset_message", "set_pwm_message", "set_config_message",
     "status_request", "message_kind", "BoardLink", "LinkStats",
@@ -210,18 +210,22 @@ class FrameReader:
 # --- board ids --------------------------------------------------------------------------
 
 
+def fnv1a32(data: bytes) -> int:
+    """32-bit FNV-1a hash (offset basis 0x811C9DC5, prime 0x01000193)."""
+    h = 0x811C9DC5
+    for byte in bytes(data):
+        h ^= byte
+        h = (h * 0x01000193) & 0xFFFFFFFF
+    return h
+
+
 def board_id_from_serial(serial: bytes) -> int:
     """Board id from the chip's 16-byte factory serial: 32-bit FNV-1a, masked to 31 bits,
     forced non-zero (a zero hash becomes 1)."""
     serial = bytes(serial)
     if len(serial) != 16:
         raise ValueError(f"a board serial number is 16 bytes, got {len(serial)}")
-    h = 0x811C9DC5
-    for byte in serial:
-        h ^= byte
-        h = (h * 0x01000193) & 0xFFFFFFFF
-    h &= 0x7FFFFFFF
-    return h or 1
+    return (fnv1a32(serial) & 0x7FFFFFFF) or 1
 
 
 # --- messages and the safety gate -------------------------------------------------------
@@ -249,7 +253,8 @@ def check_joint_values(values: Any, *, rows: int | None = None, what: str = "joi
             raise UnsafeCommandError(
                 f"{what}: a trajectory has 1..{MAX_TRAJECTORY_ROWS} rows of {N_MOTORS}, "
                 f"got {arr.size} values for {rows} rows")
-    wire = arr.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):   # huge values become inf: refused
+        wire = arr.astype(np.float32)
     bad = ~np.isfinite(wire) | (wire < np.float32(MIN_EXTENSION)) | (
         wire > np.float32(MAX_EXTENSION))
     if np.any(bad):
@@ -539,12 +544,15 @@ class BoardLink:
 
     def _await(self, expect: str, timeout: float, what: str) -> pb.DeltaMessage:
         deadline = time.monotonic() + timeout
+        crc_before = self.reader.crc_errors + self.reader.length_errors
         while True:
             remaining = deadline - time.monotonic()
             msg = self.receive(max(remaining, 0.0)) if remaining > 0 else None
             if msg is None:
                 cls = AckTimeoutError if expect == "ack" else BoardSilentError
-                raise self._error(cls, f"no {expect} to {what} within {timeout:g} s")
+                bad = self.reader.crc_errors + self.reader.length_errors - crc_before
+                note = f" ({bad} frame(s) failed their CRC or length check)" if bad else ""
+                raise self._error(cls, f"no {expect} to {what} within {timeout:g} s{note}")
             if message_kind(msg) == expect and (
                     self.board_id is None or msg.id == self.board_id):
                 return msg
@@ -571,13 +579,15 @@ class BoardLink:
             raise self._error(NackError, f"{what} answered {name}", status=ack.ack.status)
         return ack
 
-    def query(self, what: str) -> pb.DeltaMessage:
-        """Send a status request ('pose', 'done', 'id', 'telemetry'); return the reply."""
+    def query(self, what: str, *, timeout: float | None = None) -> pb.DeltaMessage:
+        """Send a status request ('pose', 'done', 'id', 'telemetry'); return the reply
+        (within ``timeout`` s, default ``reply_timeout``)."""
         target = BROADCAST_ID if self.board_id is None else self.board_id
         msg = status_request(target, what)
+        timeout = self.reply_timeout if timeout is None else float(timeout)
         with self._lock:
             self.send(msg)
-            return self._await(_RESPONSES[_REQUESTS[what]], self.reply_timeout, f"{what} request")
+            return self._await(_RESPONSES[_REQUESTS[what]], timeout, f"{what} request")
 
     def whoami(self) -> int:
         """Ask id 0 who is there; remember and return the board's id."""
@@ -625,8 +635,10 @@ class BoardLink:
                               f"expected {N_MOTORS}")
         return values
 
-    def done(self) -> bool:
-        return bool(self.query("done").status.done_resp.done)
+    def done(self, *, timeout: float | None = None) -> bool:
+        """Has the last move finished? A board serves no frame mid-move, so the reply
+        may take as long as the move (give ``timeout`` s >= the move time)."""
+        return bool(self.query("done", timeout=timeout).status.done_resp.done)
 
     def telemetry(self) -> dict[str, np.ndarray]:
         """``position`` (12,) m, ``error`` (12,) m (position - target), ``pwm`` (12,) int."""

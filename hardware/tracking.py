@@ -329,32 +329,36 @@ def triangulate(cameras: Sequence[CameraModel], pixels: Sequence[np.ndarray]) ->
 
 
 def weighted_centroid(gray: np.ndarray, centre: np.ndarray, radius: float, *,
-                      dark: bool = True) -> tuple[np.ndarray, float] | None:
+                      dark: bool = True, iterations: int = 3
+                      ) -> tuple[np.ndarray, float] | None:
     """Intensity-weighted image moments in a ``2 radius`` px window about ``centre``.
 
-    The weight of a pixel is its intensity deficit (``dark``) or excess below/above the
-    window's median (the local background), so a dark object on the lighter fabric
-    pulls the centroid to itself. Returns ``(centroid (2,) px, orientation rad)`` of the
-    weighted blob (principal axis from the central second moments, image frame), or
-    None if the window is empty."""
+    The weight of a pixel is its intensity deficit (``dark``) or excess relative to the
+    window's median (the local background), so a dark object on the lighter fabric pulls
+    the centroid to itself. The window is re-centred on the centroid ``iterations``
+    times (mean shift), so a guess off by a fraction of the radius converges. The window
+    should be about twice the blob's image radius. Returns ``(centroid (2,) px,
+    orientation rad)`` (principal axis from the central second moments, image frame),
+    or None if the window holds no weight."""
     cv2 = _cv2()
     h, w = gray.shape[:2]
-    cx, cy = float(centre[0]), float(centre[1])
     r = int(math.ceil(radius))
-    x0, y0 = max(int(cx) - r, 0), max(int(cy) - r, 0)
-    x1, y1 = min(int(cx) + r + 1, w), min(int(cy) + r + 1, h)
-    if x1 <= x0 or y1 <= y0:
-        return None
-    patch = gray[y0:y1, x0:x1].astype(np.float32)
-    background = float(np.median(patch))
-    weights = (background - patch) if dark else (patch - background)
-    weights = np.clip(weights, 0.0, None)
-    m = cv2.moments(weights, binaryImage=False)
-    if m["m00"] <= 1e-9:
-        return None
-    centroid = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]])
-    angle = 0.5 * math.atan2(2.0 * m["mu11"], m["mu20"] - m["mu02"])
-    return centroid, angle
+    c = np.asarray(centre, dtype=float)
+    result = None
+    for _ in range(max(1, iterations)):
+        x0, y0 = max(int(round(c[0])) - r, 0), max(int(round(c[1])) - r, 0)
+        x1, y1 = min(int(round(c[0])) + r + 1, w), min(int(round(c[1])) + r + 1, h)
+        if x1 <= x0 or y1 <= y0:
+            return result
+        patch = gray[y0:y1, x0:x1].astype(np.float32)
+        background = float(np.median(patch))
+        weights = np.clip((background - patch) if dark else (patch - background), 0.0, None)
+        m = cv2.moments(weights, binaryImage=False)
+        if m["m00"] <= 1e-9:
+            return result
+        c = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]])
+        result = (c, 0.5 * math.atan2(2.0 * m["mu11"], m["mu20"] - m["mu02"]))
+    return result
 
 
 def backproject_to_plane(camera: CameraModel, pixel: np.ndarray, z: float) -> np.ndarray:
