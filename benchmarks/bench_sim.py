@@ -69,7 +69,10 @@ class OursRunner:
 
     def describe(self) -> str:
         cfg = getattr(self.sim, "config", None)
-        return f"physics_dt {self.physics_dt * 1e3:.3g} ms, config {cfg}"
+        sub = getattr(self.sim, "substeps", "?")
+        return (f"physics_dt {self.physics_dt * 1e3:.3g} ms, {sub} substeps, "
+                f"{self.sim.mesh.n_nodes} nodes, fabric {self.sim.fabric.kind} "
+                f"({self.sim.fabric.source}), {cfg}")
 
     def reset(self):
         self.sim.reset()

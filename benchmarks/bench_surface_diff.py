@@ -22,7 +22,7 @@ the last 10 % of the settle (mm), so an unsettled model shows.
 Writes ``surface_diff.png`` to ``--out`` (default ./out): MuJoCo's height, ours, and the
 difference (ours - MuJoCo), in mm relative to the neutral tip plane.
 
-Run: python benchmarks/bench_surface_diff.py [--settle 3] [--grid 0.002] [--out out]
+Run: python benchmarks/bench_surface_diff.py [--settle 5] [--grid 0.002] [--out out]
 Last line: RESULT {"max_height_diff_mm": ..., "rms_height_diff_mm": ...,
 "max_height_diff_iso_mm": ..., "rms_height_diff_iso_mm": ...}
 """
@@ -179,7 +179,7 @@ def plot(path, gx, gy, z0, h_mj, h_ours, diff, geometry, title):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--settle", type=float, default=3.0,
+    ap.add_argument("--settle", type=float, default=5.0,
                     help="simulated settling time for each model (s)")
     ap.add_argument("--grid", type=float, default=0.002, help="comparison grid spacing (m)")
     ap.add_argument("--out", type=Path, default=Path("out"), help="folder for the PNG (path)")

@@ -66,6 +66,8 @@ Public API
 ``MujocoFlexBatch(geometry, n_envs, ...)``: ``n_envs`` scenes sharing one ``MjModel``, each
 with its own ``MjData``, stepped one after the other (MuJoCo's way of batching on the CPU;
 ``mj_step`` runs single-threaded), with the same methods over a leading ``n_envs`` axis.
+``MujocoFlexArray(batch)``: the batch behind ``control.array.Array`` (span projection on
+``command``), so fields, primitives and the controller can drive MuJoCo too.
 ``flex_mesh(geometry, divisor)``: the membrane triangulation used here.
 """
 
@@ -77,11 +79,13 @@ from pathlib import Path
 
 import numpy as np
 
+from control.array import Array, ObjectStates
 from control.kinematics import ArrayGeometry
 
 __all__ = [
     "FlexMaterial",
     "FlexMesh",
+    "MujocoFlexArray",
     "MujocoFlexBatch",
     "MujocoFlexScene",
     "MujocoNotInstalled",
@@ -384,7 +388,7 @@ class MujocoFlexBatch:
         with_object: bool = True,
         object_edge: float = 0.05,
         object_mass: float = 0.05,
-        friction: float = 0.5,
+        friction: float = 0.4,
         material: FlexMaterial | None = None,
         youngs: float | None = None,
         thickness: float | None = None,
@@ -785,3 +789,58 @@ class MujocoFlexScene:
     @property
     def time(self) -> float:
         return float(self.batch.time[0])
+
+
+class MujocoFlexArray(Array):
+    """The MuJoCo flex scene behind ``control.array.Array``, so the same controllers,
+    fields and primitives that drive our simulator and the hardware can drive it.
+
+    ``command`` passes targets through ``control.projection.SpanProjection`` (workspace
+    clamp + span scaling, as on the hardware) and holds them; ``wait(duration)`` steps
+    every env for ``duration`` s (a multiple of the timestep). One tracked object (the
+    box) when the batch was built with it, none otherwise; yaw is the rotation of the
+    box's x axis about +z (rad).
+    """
+
+    def __init__(self, batch: MujocoFlexBatch):
+        from control.projection import SpanProjection
+
+        self.batch = batch
+        self.geometry = batch.geometry
+        self._projection = SpanProjection(batch.geometry)
+        self._targets = self.neutral_targets()
+
+    @property
+    def n_envs(self) -> int:
+        return self.batch.n_envs
+
+    def command(self, tip_targets: np.ndarray) -> np.ndarray:
+        """Project and hold ``tip_targets (n_envs, n_tips, 3)`` m; returns rho ``(n_envs,)``."""
+        t = np.asarray(tip_targets, dtype=float)
+        if t.shape != (self.n_envs, self.geometry.n_tips, 3):
+            raise ValueError(f"tip_targets must be ({self.n_envs}, {self.geometry.n_tips}, 3) "
+                             f"m, got {t.shape}")
+        result = self._projection(t)
+        self._targets = np.array(result.tips, dtype=float)
+        return np.asarray(result.rho, dtype=float)
+
+    def wait(self, duration: float) -> None:
+        self.batch.step(self._targets, duration)
+
+    def read_tips(self) -> np.ndarray:
+        return self.batch.tips()
+
+    def read_objects(self) -> ObjectStates:
+        n = self.n_envs
+        if not self.batch.with_object:
+            return ObjectStates(position=np.zeros((n, 0, 3)), yaw=np.zeros((n, 0)),
+                                lost=np.zeros((n, 0), dtype=bool))
+        pos, quat = self.batch.object_pose()
+        w, x, y, z = quat.T
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return ObjectStates(position=pos[:, None, :], yaw=yaw[:, None],
+                            lost=self.batch.object_lost()[:, None])
+
+    def stop(self) -> None:
+        """Hold the tips where they are now."""
+        self._targets = self.batch.tips()

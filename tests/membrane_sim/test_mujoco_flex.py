@@ -215,3 +215,24 @@ def test_divergence_raises_naming_the_env(geometry):
                             servo_stiffness=2e3)
     with pytest.raises(SimulationDiverged, match=r"env 0 .*t = "):
         scene.step(geometry.neutral_tips, 0.1)
+
+
+def test_array_interface_projects_and_steps(geometry):
+    from membrane_sim.mujoco_flex import MujocoFlexArray
+
+    arr = MujocoFlexArray(MujocoFlexBatch(geometry, 2, with_object=True))
+    targets = arr.neutral_targets()
+    targets[1, 0, 0] -= 0.012  # tips 0 and 1 pulled 24 mm apart: span 67.3 mm > 66.25 mm
+    targets[1, 1, 0] += 0.012
+    rho = arr.command(targets)
+    assert rho[0] == pytest.approx(1.0) and 0.0 < rho[1] < 1.0
+    spans = geometry.spans(arr._targets[1])
+    assert spans.max() <= geometry.config.span_limit + 1e-9
+    arr.wait(0.05)
+    np.testing.assert_allclose(arr.batch.time, 0.05)
+    objs = arr.read_objects()
+    assert objs.position.shape == (2, 1, 3) and objs.yaw.shape == (2, 1)
+    assert not objs.lost.any()
+    # Tip 0 of env 1 is on its way out (first-order lag: ~63 % of the way after tau).
+    moved = geometry.neutral_tips[0, 0] - arr.read_tips()[1, 0, 0]
+    assert 0.5 * 0.012 * rho[1] < moved < 0.012
