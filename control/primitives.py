@@ -261,17 +261,90 @@ class CellPrimitives:
     indexed by the edge/vertex k of ``ArrayGeometry.cell_edge_neighbours`` /
     ``cell_node_neighbours``; P2 ``(n_cells, 3, 2)`` by vertex k and variant (0 = the
     table's counter-clockwise turn, 1 = its mirror), as ``cell_deflect_neighbours``.
+
+    Span admissibility. Paper Table II commands spans beyond eta * s_max (66.25 mm): P0
+    spreads its shared edge to 73.3 mm, P1 reaches 68.3 mm, P2 opens the pivot's edges to
+    81.8 mm (more than the fabric's 70 % strain, s_max = 73.6 mm). Sent as is, the span
+    projection would scale the whole pose by rho = 0.77, 0.94 and 0.60, and P2 loses its
+    descent (in the simulator the cube then stalls in the intermediate cell; the literal
+    table moves it into C_3). With ``admissible=True`` (default) each table is replaced
+    once by its nearest admissible pose (least squares over the offsets, SLSQP, every span
+    it touches <= ``span_limit``), solved on an interior placement and applied by
+    symmetry; it keeps the heights and the far rows, and shrinks the in-plane spread
+    (e.g. P0's +-15 mm becomes +-11.5 mm). ``paper_specs`` keeps the literal table;
+    ``admissible=False`` uses it.
     """
 
-    def __init__(self, geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec] | None = None):
+    def __init__(self, geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec] | None = None,
+                 *, admissible: bool = True, span_limit: float | None = None):
         self.geometry = geometry
-        self.specs = load_cell_primitives() if specs is None else dict(specs)
+        self.paper_specs = load_cell_primitives() if specs is None else dict(specs)
+        self.span_limit = geometry.config.span_limit if span_limit is None else float(span_limit)
+        self.admissible = bool(admissible)
         self.tips: dict[str, np.ndarray] = {}
         self.offsets: dict[str, np.ndarray] = {}
         self.targets: dict[str, np.ndarray] = {}
         self.frames: dict[str, np.ndarray] = {}
-        for key, spec in self.specs.items():
+        self.specs: dict[str, CellPrimitiveSpec] = {}
+        for key, spec in self.paper_specs.items():
             self._map(key, spec)
+            if self.admissible:
+                spec = self._admissible_spec(key, spec)
+                self._map(key, spec)
+            self.specs[key] = spec
+
+    def _admissible_spec(self, key: str, spec: CellPrimitiveSpec) -> CellPrimitiveSpec:
+        """The pose nearest to ``spec`` (least squares over its offsets, m) with every span
+        it touches within the span limit (other tips at neutral), in the primitive frame.
+
+        Solved once on an interior placement (all its tips with a full neighbourhood) and
+        applied by symmetry like the table itself: the span constraints of every other
+        placement are the same or a subset (fewer neighbours at the boundary).
+        """
+        from scipy.optimize import minimize
+
+        g = self.geometry
+        tips_all = self.tips[key].reshape(-1, len(spec.rows))
+        valid = np.flatnonzero(tips_all[:, 0] >= 0)
+        if len(valid) == 0:
+            return spec
+        degree = g.degree[np.where(tips_all[valid] >= 0, tips_all[valid], 0)].sum(axis=1)
+        ref = valid[int(np.argmax(degree))]
+        tips = tips_all[ref]
+        offsets0 = self.offsets[key].reshape(-1, len(spec.rows), 3)[ref]
+        frame = self.frames[key].reshape(-1, 2, 2)[ref]  # rows a_hat, c_hat
+        incident = np.flatnonzero(np.isin(g.edges, tips).any(axis=1))
+        if len(incident) == 0:
+            return spec
+        edges, a_vec = g.edges[incident], g.edge_vectors[incident]
+        limit_sq = (self.span_limit * (1.0 - 1e-6)) ** 2
+        x0 = offsets0.ravel()
+
+        def spans_sq(x):
+            disp = np.zeros((g.n_tips, 3))
+            disp[tips] = x.reshape(-1, 3)
+            v = a_vec + disp[edges[:, 1]] - disp[edges[:, 0]]
+            return np.sum(v * v, axis=1)
+
+        if np.all(spans_sq(x0) <= limit_sq):
+            return spec
+        # Solved in mm (well-scaled for SLSQP), constraints in mm^2.
+        k = 1e3
+        res = minimize(lambda y: float(np.sum((y - k * x0) ** 2)), k * x0,
+                       jac=lambda y: 2.0 * (y - k * x0),
+                       constraints=[{"type": "ineq",
+                                     "fun": lambda y: k * k * (limit_sq - spans_sq(y / k))}],
+                       method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+        x = res.x / k
+        # SLSQP may stop with "positive directional derivative" at a converged point; what
+        # matters is a feasible pose that the optimiser could not improve further.
+        if not np.all(np.isfinite(x)) or np.any(spans_sq(x) > limit_sq * (1 + 1e-9)):
+            raise RuntimeError(f"could not find an admissible pose near {key}: {res.message}")
+        x = x.reshape(-1, 3)
+        local = np.stack([x[:, :2] @ frame[0], x[:, :2] @ frame[1], x[:, 2]], axis=-1)
+        rows = tuple(PrimitiveRow(r.label, r.position, np.round(off, 9))
+                     for r, off in zip(spec.rows, local, strict=True))
+        return CellPrimitiveSpec(spec.key, spec.name, spec.target, rows)
 
     def _neighbour_table(self, target: str) -> np.ndarray:
         g = self.geometry

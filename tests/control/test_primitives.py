@@ -8,6 +8,7 @@ import pytest
 from control.array import Array, ObjectStates
 from control.config import ConfigError
 from control.kinematics import ArrayGeometry, load_array_config
+from control.projection import SpanProjection
 from control.primitives import (
     CellPrimitives,
     hold_until,
@@ -18,7 +19,8 @@ from control.primitives import (
 )
 
 GEOMETRY = ArrayGeometry.default()
-PRIMS = CellPrimitives(GEOMETRY)
+PRIMS = CellPrimitives(GEOMETRY, admissible=False)  # the literal Table II
+ADMISSIBLE = CellPrimitives(GEOMETRY)  # default: nearest span-admissible poses
 CELLS = GEOMETRY.cells
 
 # Paper Table II, mm, (a, c, z) per delta.
@@ -99,6 +101,30 @@ def test_offsets_are_table_in_primitive_frame(key):
             assert np.allclose(p.c_hat, z_cross_a if index[2] == 0 else -z_cross_a)
         else:
             np.testing.assert_allclose(p.c_hat, z_cross_a, atol=1e-12)
+
+
+@pytest.mark.parametrize("key", ["P0", "P1", "P2"])
+def test_literal_table_exceeds_span_limit_admissible_does_not(key):
+    """Table II overstretches some spans; the default poses fit everywhere, stay close to
+    the table, keep its structure (same tips, same frame) and keep its far rows."""
+    projection = SpanProjection(GEOMETRY)
+    placements = _all_placements(key)
+    literal = np.stack([PRIMS.get(key, *i).targets(GEOMETRY) for i in placements])
+    fitted = np.stack([ADMISSIBLE.get(key, *i).targets(GEOMETRY) for i in placements])
+    assert np.all(projection(literal).rho < 1.0)
+    assert np.all(GEOMETRY.spans(fitted) <= GEOMETRY.config.span_limit)
+    result = projection(fitted)
+    assert np.all(result.rho == 1.0) and not result.clamped.any()
+    np.testing.assert_array_equal(ADMISSIBLE.tips[key], PRIMS.tips[key])
+    change = np.abs(ADMISSIBLE.specs[key].offsets - PRIMS.specs[key].offsets)
+    assert change.max() < 0.011  # m: within about 10 mm of Table II per component
+    # The heights, which drive the descent, change by at most about 1 mm.
+    assert change[:, 2].max() < 0.0012
+    # Table rows that touch no overstretched span are kept exactly (e.g. the far vertex).
+    far = {"P0": "Delta_2", "P1": "Delta_4", "P2": "Delta_6"}[key]
+    row = ADMISSIBLE.specs[key].labels.index(far)
+    np.testing.assert_allclose(ADMISSIBLE.specs[key].offsets[row],
+                               PRIMS.specs[key].offsets[row], atol=1e-6)
 
 
 def test_deflect_opens_corridor_radially_from_pivot():
