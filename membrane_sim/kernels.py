@@ -1,0 +1,971 @@
+"""Warp kernels of the membrane simulator: fabric forces, bending, contact, integration.
+
+Everything here is batched over environments: dynamic arrays are ``(n_envs, n_items)``,
+static ones (mesh, objects) are shared. The same ``@wp.func`` element routines serve
+two launch strategies (``membrane_sim.sim`` picks one):
+
+* ``simulate_fused`` - one thread per environment runs many substeps, looping over
+  tips, nodes, triangles and contacts inside the kernel. Warp runs CPU kernels
+  single-threaded with ~10-20 us launch overhead, so this is the CPU path: one launch
+  per ``step()`` call.
+* ``*_parallel`` kernels - one thread per (env, element); a substep is ~10 launches,
+  captured in a CUDA graph by ``sim.py``. This is the GPU path (it also runs, slowly,
+  on the CPU, which is how its equivalence with the fused path is tested).
+
+Model (SI units; constitutive law in ``membrane_sim.fabric``)
+-------------------------------------------------------------
+Integrator, per substep ``dt``:
+  1. servo tips: ``p += (1 - exp(-dt/tau)) (p* - p)`` (exact first-order lag toward
+     the held target ``p*``; ``tau`` from ``[actuator].servo_time_constant``);
+     lock nodes = tip + rest offset (rigid), velocity = tip velocity.
+  2. forces on free nodes: gravity ``m g``, air drag ``-c_air A v``, fabric (per triangle
+     gradient of ``A0 W(F)`` plus strain-rate damping), bending, contact reactions.
+  3. semi-implicit (symplectic) Euler with a linearly implicit diagonal for the
+     dissipative terms: ``v += dt f / (m + dt D)``, ``x += dt v`` where ``D`` (N s/m) is a
+     Gershgorin bound of the damping Jacobian (drag, strain-rate damping, contact
+     damping, friction tangent). Elastic forces are explicit, so ``dt`` must respect
+     the stability bound that ``sim.py`` derives from the stiffest fabric state.
+  4. rigid objects: ``(M I + dt D_obj) dv = dt (F + M g)`` with ``D_obj`` the 3x3
+     damping/friction Jacobian, ``w += dt I^-1 (tau - w x I w) / (1 + dt D_ang / I_min)``,
+     ``x += dt v``, ``q += dt/2 (0, w) q`` normalised.
+
+Contact (penalty, per object surface sample sphere of radius ``r_s``):
+  * membrane: closest point ``q`` on each candidate triangle, skin ``s`` (half the fabric
+    thickness); above the triangle plane, penetration ``r_s + s - |p - q|`` along
+    ``(p - q)/|p - q|``; below it (the sample's projection inside the triangle, less than
+    ``depth_max`` under), penetration ``r_s + s + depth`` along the triangle normal. Only
+    the deepest triangle per sample acts. The reaction goes to the triangle's nodes by
+    the barycentric weights of ``q``.
+  * dome caps: a sphere of radius ``R_d`` centred ``h_d - R_d`` above each tip, the part
+    above the tip's fabric plane.
+  * other objects: sample sphere against sample sphere.
+  Normal force ``f_n = max(0, k pen - c v_n)`` (N), Coulomb friction regularised over
+  ``v_eps``: ``f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_eps^2)``.
+
+Stability guard: a non-finite or runaway node/object (speed above ``max_speed``) stops
+that environment and records the substep in ``status`` (1-based); ``sim.py`` raises.
+"""
+
+# Warp needs typed constructors (float(0.0), int(0)) for variables mutated in loops.
+# ruff: noqa: UP018
+from __future__ import annotations
+
+import warp as wp
+
+wp.config.quiet = True
+# No fast-math: the NaN guard relies on IEEE comparisons.
+wp.set_module_options({"enable_backward": False})
+
+GRID = 16            # contact grid cells per side, per object
+GRID_SLOTS = 32      # triangles per grid cell
+MAX_NEAR_TIPS = 32
+
+
+@wp.struct
+class Fabric:
+    kind: int                 # 0 orthotropic, 1 isotropic
+    warp_e0: float            # N/m
+    warp_k3: float            # N/m
+    weft_e0: float
+    weft_k3: float
+    shear_g0: float           # N/m
+    shear_g3: float           # N/m
+    gate_strain: float        # fraction
+    lam: float                # N/m (isotropic)
+    mu: float                 # N/m (isotropic)
+    pretension: float         # N/m (isotropic)
+    strain_rate_damping: float  # N s/m
+
+
+@wp.struct
+class Params:
+    dt: float                 # substep, s
+    gravity: wp.vec3          # m/s^2
+    servo_alpha: float        # 1 - exp(-dt/tau)
+    bending_stiffness: float  # N m
+    friction: float           # Coulomb mu
+    friction_velocity: float  # v_eps, m/s
+    skin: float               # m
+    depth_max: float          # m
+    dome_radius: float        # m
+    dome_height: float        # m
+    lost_margin: float        # m
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    z_lost: float             # m, below this an object is lost
+    max_speed: float          # m/s
+    broadphase_margin: float  # m
+    max_drift: float          # m, bound on in-plane node motion from rest (broadphase cull)
+
+
+@wp.struct
+class Model:
+    # membrane (static)
+    tri: wp.array2d(dtype=wp.int32)          # (n_tri, 3)
+    tri_dminv: wp.array(dtype=wp.mat22)      # (n_tri,) 1/m
+    tri_ca: wp.array(dtype=wp.vec2)          # Dm^-1 a, 1/m
+    tri_cb: wp.array(dtype=wp.vec2)          # Dm^-1 b, 1/m
+    tri_area: wp.array(dtype=float)          # m^2
+    active_tri: wp.array(dtype=wp.int32)     # non-lock triangles
+    node_mass: wp.array(dtype=float)         # kg
+    node_damp: wp.array(dtype=float)         # static diagonal damping (drag + strain rate), N s/m
+    node_drag: wp.array(dtype=float)         # c_air * area, N s/m
+    free_nodes: wp.array(dtype=wp.int32)     # integrated nodes
+    lock_nodes: wp.array(dtype=wp.int32)     # nodes on a lock patch
+    lock_tip: wp.array(dtype=wp.int32)       # (n_nodes,) tip or -1
+    lock_offset: wp.array(dtype=wp.vec3)     # (n_nodes,) m
+    bend_nodes: wp.array2d(dtype=wp.int32)   # (n_bend, 4)
+    bend_w: wp.array(dtype=wp.vec4)          # (n_bend,)
+    bend_c: wp.array(dtype=float)            # 3/(A1+A2), 1/m^2
+    contact_tri: wp.array(dtype=wp.int32)    # triangles objects can touch
+    contact_tri_rest: wp.array(dtype=wp.vec2)  # their rest centroids (xy), m
+    # objects (static)
+    obj_mass: wp.array(dtype=float)          # kg
+    obj_inertia: wp.array(dtype=wp.mat33)    # body frame, kg m^2
+    obj_inv_inertia: wp.array(dtype=wp.mat33)
+    obj_sample_start: wp.array(dtype=wp.int32)
+    obj_sample_count: wp.array(dtype=wp.int32)
+    obj_sample_radius: wp.array(dtype=float)
+    obj_contact_k: wp.array(dtype=float)     # N/m per sample (pressure stiffness x sample area)
+    obj_contact_c: wp.array(dtype=float)     # N s/m per sample
+    obj_bound_radius: wp.array(dtype=float)
+    samples: wp.array(dtype=wp.vec3)         # body frame, m
+
+
+@wp.struct
+class State:
+    x: wp.array2d(dtype=wp.vec3)        # (E, n_nodes) m
+    v: wp.array2d(dtype=wp.vec3)        # (E, n_nodes) m/s
+    f: wp.array2d(dtype=wp.vec3)        # scratch force, N
+    damp: wp.array2d(dtype=float)       # scratch diagonal damping, N s/m
+    tips: wp.array2d(dtype=wp.vec3)     # (E, n_tips) m
+    tip_vel: wp.array2d(dtype=wp.vec3)  # m/s
+    targets: wp.array2d(dtype=wp.vec3)  # m
+    obj_pos: wp.array2d(dtype=wp.vec3)  # (E, n_obj) m, centre of mass
+    obj_rot: wp.array2d(dtype=wp.quat)  # body -> array frame (warp xyzw)
+    obj_vel: wp.array2d(dtype=wp.vec3)  # m/s
+    obj_angvel: wp.array2d(dtype=wp.vec3)  # rad/s, array frame
+    obj_force: wp.array2d(dtype=wp.vec3)
+    obj_torque: wp.array2d(dtype=wp.vec3)
+    obj_damp: wp.array2d(dtype=wp.mat33)
+    obj_damp_ang: wp.array2d(dtype=float)
+    lost: wp.array2d(dtype=wp.int32)
+    grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), cell size (m)
+    grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: overflow
+    grid_zmax: wp.array3d(dtype=float)      # (E, n_obj, GRID*GRID) m
+    grid_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, GRID*GRID*GRID_SLOTS)
+    near_zmax: wp.array2d(dtype=float)      # (E, n_obj) m, highest membrane/dome point near
+    grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
+    near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, MAX_NEAR_TIPS)
+    near_tip_count: wp.array2d(dtype=wp.int32)
+    status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
+    substep: wp.array(dtype=wp.int32)      # (E,) substeps done since reset
+
+
+# ----------------------------------------------------------------------------------
+# constitutive helpers (value functions: small arguments, cheap calls)
+# ----------------------------------------------------------------------------------
+@wp.func
+def fibre_tension(eps: float, e0: float, k3: float):
+    if eps <= 0.0:
+        return 0.0
+    return e0 * eps + k3 * eps * eps * eps
+
+
+@wp.func
+def fibre_energy(eps: float, e0: float, k3: float):
+    if eps <= 0.0:
+        return 0.0
+    e2 = eps * eps
+    return 0.5 * e0 * e2 + 0.25 * k3 * e2 * e2
+
+
+@wp.func
+def smooth_gate(u: float):
+    t = wp.clamp(u, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+@wp.func
+def smooth_gate_slope(u: float):
+    if u <= 0.0 or u >= 1.0:
+        return 0.0
+    return 6.0 * u * (1.0 - u)
+
+
+@wp.func
+def principal_stretch(la: float, lb: float, fab: float):
+    """sqrt of the largest eigenvalue of [[la^2, fab], [fab, lb^2]]."""
+    c00 = la * la
+    c11 = lb * lb
+    tr = c00 + c11
+    det = c00 * c11 - fab * fab
+    disc = wp.max(tr * tr - 4.0 * det, 0.0)
+    return wp.sqrt(0.5 * (tr + wp.sqrt(disc)))
+
+
+@wp.func
+def principal_direction(la: float, lb: float, fab: float, lmax2: float):
+    """Unit eigenvector (in the a, b basis) of [[la^2, fab], [fab, lb^2]] for lmax2."""
+    c00 = la * la
+    c11 = lb * lb
+    n1 = wp.vec2(fab, lmax2 - c00)
+    n2 = wp.vec2(lmax2 - c11, fab)
+    l1 = wp.length(n1)
+    l2 = wp.length(n2)
+    if l1 < 1.0e-12 and l2 < 1.0e-12:
+        if c00 >= c11:
+            return wp.vec2(1.0, 0.0)
+        return wp.vec2(0.0, 1.0)
+    if l1 >= l2:
+        return n1 / l1
+    return n2 / l2
+
+
+@wp.func
+def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3,
+                           v2: wp.vec3, ca: wp.vec2, cb: wp.vec2, dm: wp.mat22, area: float,
+                           fab: Fabric):
+    """Forces (N) on nodes 1 and 2 of a triangle; node 0 gets minus their sum.
+
+    ``-d(A0 W)/dx`` of the fabric energy plus the fibre strain-rate damping."""
+    e1 = x1 - x0
+    e2 = x2 - x0
+    w1 = v1 - v0
+    w2 = v2 - v0
+    fa = e1 * ca[0] + e2 * ca[1]
+    fb = e1 * cb[0] + e2 * cb[1]
+    la = wp.max(wp.length(fa), 1.0e-9)
+    lb = wp.max(wp.length(fb), 1.0e-9)
+    ua = fa / la
+    ub = fb / lb
+    # Strain-rate damping along the two reference axes (both kinds).
+    pa = ua * (fab.strain_rate_damping * wp.dot(ua, w1 * ca[0] + w2 * ca[1]))
+    pb = ub * (fab.strain_rate_damping * wp.dot(ub, w1 * cb[0] + w2 * cb[1]))
+    g1 = wp.vec3(0.0)
+    g2 = wp.vec3(0.0)
+    if fab.kind == 0:
+        pa = pa + ua * fibre_tension(la - 1.0, fab.warp_e0, fab.warp_k3)
+        pb = pb + ub * fibre_tension(lb - 1.0, fab.weft_e0, fab.weft_k3)
+        fab_ = wp.dot(fa, fb)
+        gam = fab_ / (la * lb)
+        lmax = principal_stretch(la, lb, fab_)
+        u = (lmax - 1.0) / fab.gate_strain
+        if u > 0.0:
+            gate = smooth_gate(u)
+            g2s = gam * gam
+            tau = fab.shear_g0 * gam + fab.shear_g3 * gam * g2s
+            pa = pa + (ub - ua * gam) * (gate * tau / la)
+            pb = pb + (ua - ub * gam) * (gate * tau / lb)
+            slope = smooth_gate_slope(u) / fab.gate_strain
+            if slope > 0.0:
+                psi = 0.5 * fab.shear_g0 * g2s + 0.25 * fab.shear_g3 * g2s * g2s
+                n = principal_direction(la, lb, fab_, lmax * lmax)
+                wdir = (fa * n[0] + fb * n[1]) * (psi * slope / lmax)
+                pa = pa + wdir * n[0]
+                pb = pb + wdir * n[1]
+        g1 = -(pa * ca[0] + pb * cb[0]) * area
+        g2 = -(pa * ca[1] + pb * cb[1]) * area
+    else:
+        f0 = e1 * dm[0, 0] + e2 * dm[1, 0]
+        f1 = e1 * dm[0, 1] + e2 * dm[1, 1]
+        E00 = 0.5 * (wp.dot(f0, f0) - 1.0)
+        E11 = 0.5 * (wp.dot(f1, f1) - 1.0)
+        E01 = 0.5 * wp.dot(f0, f1)
+        trE = E00 + E11
+        S00 = fab.pretension + fab.lam * trE + 2.0 * fab.mu * E00
+        S11 = fab.pretension + fab.lam * trE + 2.0 * fab.mu * E11
+        S01 = 2.0 * fab.mu * E01
+        P0 = f0 * S00 + f1 * S01
+        P1 = f0 * S01 + f1 * S11
+        g1 = -(P0 * dm[0, 0] + P1 * dm[0, 1] + pa * ca[0] + pb * cb[0]) * area
+        g2 = -(P0 * dm[1, 0] + P1 * dm[1, 1] + pa * ca[1] + pb * cb[1]) * area
+    return g1, g2
+
+
+@wp.func
+def fabric_triangle_energy(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, ca: wp.vec2, cb: wp.vec2,
+                           dm: wp.mat22, area: float, fab: Fabric):
+    """A0 W(F) in J."""
+    e1 = x1 - x0
+    e2 = x2 - x0
+    if fab.kind == 0:
+        fa = e1 * ca[0] + e2 * ca[1]
+        fb = e1 * cb[0] + e2 * cb[1]
+        la = wp.max(wp.length(fa), 1.0e-9)
+        lb = wp.max(wp.length(fb), 1.0e-9)
+        fab_ = wp.dot(fa, fb)
+        gam = fab_ / (la * lb)
+        gate = smooth_gate((principal_stretch(la, lb, fab_) - 1.0) / fab.gate_strain)
+        g2 = gam * gam
+        psi = 0.5 * fab.shear_g0 * g2 + 0.25 * fab.shear_g3 * g2 * g2
+        return area * (fibre_energy(la - 1.0, fab.warp_e0, fab.warp_k3)
+                       + fibre_energy(lb - 1.0, fab.weft_e0, fab.weft_k3) + gate * psi)
+    f0 = e1 * dm[0, 0] + e2 * dm[1, 0]
+    f1 = e1 * dm[0, 1] + e2 * dm[1, 1]
+    E00 = 0.5 * (wp.dot(f0, f0) - 1.0)
+    E11 = 0.5 * (wp.dot(f1, f1) - 1.0)
+    E01 = 0.5 * wp.dot(f0, f1)
+    trE = E00 + E11
+    return area * (fab.pretension * trE + 0.5 * fab.lam * trE * trE
+                   + fab.mu * (E00 * E00 + E11 * E11 + 2.0 * E01 * E01))
+
+
+@wp.func
+def accumulate_triangle(e: int, t: int, tri: wp.array2d(dtype=wp.int32),
+                        ca: wp.array(dtype=wp.vec2), cb: wp.array(dtype=wp.vec2),
+                        dminv: wp.array(dtype=wp.mat22), area: wp.array(dtype=float),
+                        x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
+                        f: wp.array2d(dtype=wp.vec3), fab: Fabric):
+    i0 = tri[t, 0]
+    i1 = tri[t, 1]
+    i2 = tri[t, 2]
+    g1, g2 = fabric_triangle_forces(x[e, i0], x[e, i1], x[e, i2], v[e, i0], v[e, i1], v[e, i2],
+                                    ca[t], cb[t], dminv[t], area[t], fab)
+    wp.atomic_add(f, e, i1, g1)
+    wp.atomic_add(f, e, i2, g2)
+    wp.atomic_sub(f, e, i0, g1 + g2)
+
+
+@wp.func
+def accumulate_bending(e: int, k: int, nodes: wp.array2d(dtype=wp.int32),
+                       w: wp.array(dtype=wp.vec4), c: wp.array(dtype=float),
+                       x: wp.array2d(dtype=wp.vec3), f: wp.array2d(dtype=wp.vec3),
+                       stiffness: float):
+    wk = w[k]
+    n0 = nodes[k, 0]
+    n1 = nodes[k, 1]
+    n2 = nodes[k, 2]
+    n3 = nodes[k, 3]
+    s = x[e, n0] * wk[0] + x[e, n1] * wk[1] + x[e, n2] * wk[2] + x[e, n3] * wk[3]
+    s = s * (-stiffness * c[k])
+    wp.atomic_add(f, e, n0, s * wk[0])
+    wp.atomic_add(f, e, n1, s * wk[1])
+    wp.atomic_add(f, e, n2, s * wk[2])
+    wp.atomic_add(f, e, n3, s * wk[3])
+
+
+# ----------------------------------------------------------------------------------
+# contact helpers
+# ----------------------------------------------------------------------------------
+@wp.func
+def closest_point_barycentric(pt: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to pt
+    (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = pt - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return wp.vec3(1.0, 0.0, 0.0)
+    bp = pt - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return wp.vec3(0.0, 1.0, 0.0)
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return wp.vec3(1.0 - v, v, 0.0)
+    cp = pt - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return wp.vec3(0.0, 0.0, 1.0)
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return wp.vec3(1.0 - w, 0.0, w)
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vec3(0.0, 1.0 - w, w)
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return wp.vec3(1.0 - v - w, v, w)
+
+
+@wp.func
+def contact_force(normal: wp.vec3, pen: float, v_rel: wp.vec3, k: float, c: float,
+                  mu: float, v_eps: float):
+    """Penalty normal force + regularised Coulomb friction on the sample (N), and the
+    friction's tangent damping ``d|f_t|/d|v_t|`` (N s/m) for the implicit diagonal."""
+    vn = wp.dot(v_rel, normal)
+    fn = wp.max(k * pen - c * vn, 0.0)
+    vt = v_rel - normal * vn
+    s2 = wp.dot(vt, vt) + v_eps * v_eps
+    s = wp.sqrt(s2)
+    force = normal * fn - vt * (mu * fn / s)
+    return force, mu * fn * v_eps * v_eps / (s2 * s)
+
+
+@wp.func
+def contact_damping_matrix(normal: wp.vec3, c_norm: float, c_fric: float):
+    nn = wp.outer(normal, normal)
+    return nn * c_norm + (wp.identity(n=3, dtype=float) - nn) * c_fric
+
+
+@wp.func
+def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max: float,
+                            x: wp.array2d(dtype=wp.vec3), tri: wp.array2d(dtype=wp.int32),
+                            grid_origin: wp.array2d(dtype=wp.vec3),
+                            grid_count: wp.array3d(dtype=wp.int32),
+                            grid_zmax: wp.array3d(dtype=float),
+                            grid_tri: wp.array3d(dtype=wp.int32)):
+    """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
+    binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m)."""
+    best_pen = float(0.0)
+    best_t = int(-1)
+    best_b = wp.vec3(0.0)
+    best_n = wp.vec3(0.0, 0.0, 1.0)
+    g = grid_origin[e, o]
+    ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
+    iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
+    cell = iy * GRID + ix
+    if pw[2] - reach > grid_zmax[e, o, cell]:
+        return best_t, best_b, best_n, best_pen
+    count = grid_count[e, o, cell]
+    for k in range(count):
+        t = grid_tri[e, o, cell * GRID_SLOTS + k]
+        a = x[e, tri[t, 0]]
+        b = x[e, tri[t, 1]]
+        c = x[e, tri[t, 2]]
+        bc = closest_point_barycentric(pw, a, b, c)
+        q = a * bc[0] + b * bc[1] + c * bc[2]
+        nrm = wp.cross(b - a, c - a)
+        ln = wp.length(nrm)
+        if ln < 1.0e-14:
+            continue
+        nrm = nrm / ln
+        diff = pw - q
+        sd = wp.dot(diff, nrm)
+        pen = float(0.0)
+        nvec = nrm
+        if sd >= 0.0:
+            dist = wp.length(diff)
+            if dist < reach:
+                pen = reach - dist
+                if dist > 1.0e-9:
+                    nvec = diff / dist
+        else:
+            inside = bc[0] > 1.0e-6 and bc[1] > 1.0e-6 and bc[2] > 1.0e-6
+            if inside and -sd < depth_max:
+                pen = reach - sd
+        if pen > best_pen:
+            best_pen = pen
+            best_t = t
+            best_b = bc
+            best_n = nvec
+    return best_t, best_b, best_n, best_pen
+
+
+@wp.func
+def apply_membrane_reaction(e: int, t: int, bc: wp.vec3, force: wp.vec3, c: float,
+                            tri: wp.array2d(dtype=wp.int32), lock_tip: wp.array(dtype=wp.int32),
+                            f: wp.array2d(dtype=wp.vec3), damp: wp.array2d(dtype=float)):
+    for k in range(3):
+        n = tri[t, k]
+        if lock_tip[n] < 0:
+            wp.atomic_sub(f, e, n, force * bc[k])
+            wp.atomic_add(damp, e, n, c * bc[k])
+
+
+@wp.func
+def dome_contacts(e: int, o: int, pw: wp.vec3, vp: wp.vec3, rad: float, kc: float, cc: float,
+                  tips: wp.array2d(dtype=wp.vec3), tip_vel: wp.array2d(dtype=wp.vec3),
+                  near_tip: wp.array3d(dtype=wp.int32), near_tip_count: wp.array2d(dtype=wp.int32),
+                  p: Params):
+    """Sum of the dome-cap contact forces on one sample: (force N, damping matrix N s/m,
+    scalar damping N s/m)."""
+    force = wp.vec3(0.0)
+    dmat = wp.mat33(0.0)
+    dsum = float(0.0)
+    for k in range(near_tip_count[e, o]):
+        t = near_tip[e, o, k]
+        tip = tips[e, t]
+        centre = tip + wp.vec3(0.0, 0.0, p.dome_height - p.dome_radius)
+        diff = pw - centre
+        dist = wp.length(diff)
+        if dist < p.dome_radius + rad and dist > 1.0e-9:
+            nvec = diff / dist
+            if centre[2] + p.dome_radius * nvec[2] >= tip[2]:
+                fk, cf = contact_force(nvec, p.dome_radius + rad - dist, vp - tip_vel[e, t], kc,
+                                       cc, p.friction, p.friction_velocity)
+                force = force + fk
+                dmat = dmat + contact_damping_matrix(nvec, cc, cf)
+                dsum = dsum + cc + cf
+    return force, dmat, dsum
+
+
+@wp.func
+def object_pair_contacts(e: int, o: int, pw: wp.vec3, vp: wp.vec3, r: wp.vec3, rad: float,
+                         model: Model, state: State, p: Params):
+    """Sample of object o against every other object's samples (atomics on both)."""
+    kc = model.obj_contact_k[o]
+    cc = model.obj_contact_c[o]
+    for o2 in range(state.obj_pos.shape[1]):
+        if o2 == o or state.lost[e, o2] != 0:
+            continue
+        pos2 = state.obj_pos[e, o2]
+        rad2 = model.obj_sample_radius[o2]
+        if wp.length(pw - pos2) > model.obj_bound_radius[o2] + rad:
+            continue
+        rot2 = state.obj_rot[e, o2]
+        k2 = wp.min(kc, model.obj_contact_k[o2])
+        c2 = wp.min(cc, model.obj_contact_c[o2])
+        start = model.obj_sample_start[o2]
+        for j2 in range(start, start + model.obj_sample_count[o2]):
+            r2 = wp.quat_rotate(rot2, model.samples[j2])
+            diff = pw - (pos2 + r2)
+            dist = wp.length(diff)
+            if dist < rad + rad2 and dist > 1.0e-9:
+                nvec = diff / dist
+                vrel = vp - (state.obj_vel[e, o2] + wp.cross(state.obj_angvel[e, o2], r2))
+                force, cf = contact_force(nvec, rad + rad2 - dist, vrel, k2, c2, p.friction,
+                                          p.friction_velocity)
+                # Each pair is visited from both sides: half here, half reversed on o2.
+                fh = force * 0.5
+                dm = contact_damping_matrix(nvec, 0.5 * c2, 0.5 * cf)
+                wp.atomic_add(state.obj_force, e, o, fh)
+                wp.atomic_add(state.obj_torque, e, o, wp.cross(r, fh))
+                wp.atomic_add(state.obj_damp, e, o, dm)
+                wp.atomic_add(state.obj_damp_ang, e, o, 0.5 * (c2 + cf) * wp.dot(r, r))
+                wp.atomic_sub(state.obj_force, e, o2, fh)
+                wp.atomic_sub(state.obj_torque, e, o2, wp.cross(r2, fh))
+                wp.atomic_add(state.obj_damp, e, o2, dm)
+                wp.atomic_add(state.obj_damp_ang, e, o2, 0.5 * (c2 + cf) * wp.dot(r2, r2))
+
+
+@wp.func
+def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Params):
+    """All contacts of sample j (global index) of object o; returns its (force N,
+    torque N m, damping matrix N s/m, angular damping N m s) on the object."""
+    pos = state.obj_pos[e, o]
+    r = wp.quat_rotate(state.obj_rot[e, o], model.samples[j])
+    pw = pos + r
+    vp = state.obj_vel[e, o] + wp.cross(state.obj_angvel[e, o], r)
+    rad = model.obj_sample_radius[o]
+    kc = model.obj_contact_k[o]
+    cc = model.obj_contact_c[o]
+    reach = rad + p.skin
+    force = wp.vec3(0.0)
+    dmat = wp.mat33(0.0)
+    dsum = float(0.0)
+    if pw[2] - reach <= state.near_zmax[e, o]:
+        t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
+                                                  model.tri, state.grid_origin, state.grid_count,
+                                                  state.grid_zmax, state.grid_tri)
+        if t >= 0:
+            i0 = model.tri[t, 0]
+            i1 = model.tri[t, 1]
+            i2 = model.tri[t, 2]
+            vm = state.v[e, i0] * bc[0] + state.v[e, i1] * bc[1] + state.v[e, i2] * bc[2]
+            fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction, p.friction_velocity)
+            apply_membrane_reaction(e, t, bc, fm, cc + cf, model.tri, model.lock_tip, state.f,
+                                    state.damp)
+            force = force + fm
+            dmat = dmat + contact_damping_matrix(nrm, cc, cf)
+            dsum = dsum + cc + cf
+    if p.dome_height > 0.0 and state.near_tip_count[e, o] > 0:
+        fd, dd, ds = dome_contacts(e, o, pw, vp, rad, kc, cc, state.tips, state.tip_vel,
+                                   state.near_tip, state.near_tip_count, p)
+        force = force + fd
+        dmat = dmat + dd
+        dsum = dsum + ds
+    if state.obj_pos.shape[1] > 1:
+        object_pair_contacts(e, o, pw, vp, r, rad, model, state, p)
+    return force, wp.cross(r, force), dmat, dsum * wp.dot(r, r)
+
+
+@wp.func
+def broadphase(e: int, o: int, model: Model, state: State, p: Params):
+    """Bin the triangles near object o into its contact grid (GRID x GRID cells over the
+    object's bounding square + margin) and list the dome caps near it."""
+    if state.lost[e, o] != 0:
+        state.near_zmax[e, o] = -1.0e9
+        state.near_tip_count[e, o] = 0
+        return
+    c = state.obj_pos[e, o]
+    half = model.obj_bound_radius[o] + p.broadphase_margin + p.skin
+    cs = 2.0 * half / float(GRID)
+    x0 = c[0] - half
+    y0 = c[1] - half
+    state.grid_origin[e, o] = wp.vec3(x0, y0, cs)
+    for k in range(GRID * GRID):
+        state.grid_count[e, o, k] = 0
+        state.grid_zmax[e, o, k] = -1.0e9
+    grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
+    zmax_all = float(-1.0e9)
+    cull = half + grow + p.max_drift
+    for k in range(model.contact_tri.shape[0]):
+        rest = model.contact_tri_rest[k]
+        if wp.abs(rest[0] - c[0]) > cull or wp.abs(rest[1] - c[1]) > cull:
+            continue
+        t = model.contact_tri[k]
+        a = state.x[e, model.tri[t, 0]]
+        b = state.x[e, model.tri[t, 1]]
+        d = state.x[e, model.tri[t, 2]]
+        lo_x = wp.min(wp.min(a[0], b[0]), d[0]) - grow
+        hi_x = wp.max(wp.max(a[0], b[0]), d[0]) + grow
+        lo_y = wp.min(wp.min(a[1], b[1]), d[1]) - grow
+        hi_y = wp.max(wp.max(a[1], b[1]), d[1]) + grow
+        hi_z = wp.max(wp.max(a[2], b[2]), d[2]) + grow
+        if hi_x < x0 or lo_x > x0 + 2.0 * half or hi_y < y0 or lo_y > y0 + 2.0 * half:
+            continue
+        if c[2] - half > hi_z:
+            continue
+        ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
+        ix1 = wp.clamp(int(wp.floor((hi_x - x0) / cs)), 0, GRID - 1)
+        iy0 = wp.clamp(int(wp.floor((lo_y - y0) / cs)), 0, GRID - 1)
+        iy1 = wp.clamp(int(wp.floor((hi_y - y0) / cs)), 0, GRID - 1)
+        zmax_all = wp.max(zmax_all, hi_z)
+        for iy in range(iy0, iy1 + 1):
+            for ix in range(ix0, ix1 + 1):
+                cell = iy * GRID + ix
+                n = state.grid_count[e, o, cell]
+                if n < GRID_SLOTS:
+                    state.grid_tri[e, o, cell * GRID_SLOTS + n] = t
+                    state.grid_count[e, o, cell] = n + 1
+                else:
+                    state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
+                state.grid_zmax[e, o, cell] = wp.max(state.grid_zmax[e, o, cell], hi_z)
+    ntip = int(0)
+    dome_base = wp.sqrt(wp.max(2.0 * p.dome_radius * p.dome_height
+                               - p.dome_height * p.dome_height, 0.0))
+    if p.dome_height > 0.0:
+        for t in range(state.tips.shape[1]):
+            dxy = state.tips[e, t] - c
+            if wp.sqrt(dxy[0] * dxy[0] + dxy[1] * dxy[1]) < half + dome_base:
+                if ntip < MAX_NEAR_TIPS:
+                    state.near_tip[e, o, ntip] = t
+                    ntip += 1
+                    zmax_all = wp.max(zmax_all, state.tips[e, t][2] + p.dome_height
+                                      + p.broadphase_margin)
+    state.near_tip_count[e, o] = ntip
+    # Highest membrane or dome point near the object (+ margin): samples above skip.
+    state.near_zmax[e, o] = zmax_all
+
+
+@wp.func
+def integrate_object(e: int, o: int, model: Model, state: State, p: Params):
+    if state.lost[e, o] != 0:
+        return
+    m = model.obj_mass[o]
+    A = wp.identity(n=3, dtype=float) * m + state.obj_damp[e, o] * p.dt
+    dv = wp.inverse(A) * ((state.obj_force[e, o] + p.gravity * m) * p.dt)
+    v = state.obj_vel[e, o] + dv
+    rot = state.obj_rot[e, o]
+    R = wp.quat_to_matrix(rot)
+    inv_i = R * model.obj_inv_inertia[o] * wp.transpose(R)
+    iw = R * model.obj_inertia[o] * wp.transpose(R)
+    w = state.obj_angvel[e, o]
+    tau = state.obj_torque[e, o] - wp.cross(w, iw * w)
+    inv_max = wp.max(wp.max(inv_i[0, 0], inv_i[1, 1]), inv_i[2, 2])
+    w = w + (inv_i * tau) * (p.dt / (1.0 + p.dt * state.obj_damp_ang[e, o] * inv_max))
+    pos = state.obj_pos[e, o] + v * p.dt
+    dq = wp.quat(w[0], w[1], w[2], 0.0) * rot
+    rot = wp.normalize(wp.quat(rot[0] + 0.5 * p.dt * dq[0], rot[1] + 0.5 * p.dt * dq[1],
+                               rot[2] + 0.5 * p.dt * dq[2], rot[3] + 0.5 * p.dt * dq[3]))
+    speed = wp.length(v) + wp.length(w) * model.obj_bound_radius[o]
+    if not (speed <= p.max_speed):
+        state.status[e] = state.substep[e] + 1
+    state.obj_vel[e, o] = v
+    state.obj_angvel[e, o] = w
+    state.obj_pos[e, o] = pos
+    state.obj_rot[e, o] = rot
+    outside = (pos[0] < p.x_min - p.lost_margin or pos[0] > p.x_max + p.lost_margin
+               or pos[1] < p.y_min - p.lost_margin or pos[1] > p.y_max + p.lost_margin
+               or pos[2] < p.z_lost)
+    if outside:
+        state.lost[e, o] = 1
+        state.obj_vel[e, o] = wp.vec3(0.0)
+        state.obj_angvel[e, o] = wp.vec3(0.0)
+
+
+# ----------------------------------------------------------------------------------
+# fused CPU kernel: one thread per environment runs every substep
+# ----------------------------------------------------------------------------------
+@wp.kernel
+def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substeps: int,
+                   broadphase_every: int):
+    e = wp.tid()
+    n_tips = state.tips.shape[1]
+    n_obj = state.obj_pos.shape[1]
+    n_lock = model.lock_nodes.shape[0]
+    n_free = model.free_nodes.shape[0]
+    n_active = model.active_tri.shape[0]
+    n_bend = model.bend_nodes.shape[0]
+    dt = p.dt
+    for _s in range(n_substeps):
+        if state.status[e] != 0:
+            return
+        if state.substep[e] % broadphase_every == 0:
+            for o in range(n_obj):
+                broadphase(e, o, model, state, p)
+        # 1. servo tips and rigid lock patches
+        for t in range(n_tips):
+            old = state.tips[e, t]
+            new = old + (state.targets[e, t] - old) * p.servo_alpha
+            state.tips[e, t] = new
+            state.tip_vel[e, t] = (new - old) / dt
+        for k in range(n_lock):
+            n = model.lock_nodes[k]
+            t = model.lock_tip[n]
+            state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
+            state.v[e, n] = state.tip_vel[e, t]
+        # 2. forces
+        for k in range(n_free):
+            n = model.free_nodes[k]
+            state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
+            state.damp[e, n] = model.node_damp[n]
+        for k in range(n_active):
+            accumulate_triangle(e, model.active_tri[k], model.tri, model.tri_ca, model.tri_cb,
+                                model.tri_dminv, model.tri_area, state.x, state.v, state.f, fab)
+        if p.bending_stiffness > 0.0:
+            for k in range(n_bend):
+                accumulate_bending(e, k, model.bend_nodes, model.bend_w, model.bend_c, state.x,
+                                   state.f, p.bending_stiffness)
+        for o in range(n_obj):
+            state.obj_force[e, o] = wp.vec3(0.0)
+            state.obj_torque[e, o] = wp.vec3(0.0)
+            state.obj_damp[e, o] = wp.mat33(0.0)
+            state.obj_damp_ang[e, o] = 0.0
+        for o in range(n_obj):
+            if state.lost[e, o] == 0:
+                force = wp.vec3(0.0)
+                torque = wp.vec3(0.0)
+                dmat = wp.mat33(0.0)
+                dang = float(0.0)
+                start = model.obj_sample_start[o]
+                pos = state.obj_pos[e, o]
+                rot = state.obj_rot[e, o]
+                vel = state.obj_vel[e, o]
+                angvel = state.obj_angvel[e, o]
+                rad = model.obj_sample_radius[o]
+                kc = model.obj_contact_k[o]
+                cc = model.obj_contact_c[o]
+                reach = rad + p.skin
+                zcut = state.near_zmax[e, o] + reach
+                has_domes = p.dome_height > 0.0 and state.near_tip_count[e, o] > 0
+                for j in range(start, start + model.obj_sample_count[o]):
+                    # Same physics as sample_contacts, inlined (no struct copies per call).
+                    r = wp.quat_rotate(rot, model.samples[j])
+                    pw = pos + r
+                    if n_obj > 1:
+                        vp0 = vel + wp.cross(angvel, r)
+                        object_pair_contacts(e, o, pw, vp0, r, rad, model, state, p)
+                    if pw[2] > zcut:
+                        continue
+                    vp = vel + wp.cross(angvel, r)
+                    fj = wp.vec3(0.0)
+                    tm, bc, nrm, pen = membrane_contact_search(
+                        e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
+                        state.grid_count, state.grid_zmax, state.grid_tri)
+                    if tm >= 0:
+                        i0 = model.tri[tm, 0]
+                        i1 = model.tri[tm, 1]
+                        i2 = model.tri[tm, 2]
+                        vm = (state.v[e, i0] * bc[0] + state.v[e, i1] * bc[1]
+                              + state.v[e, i2] * bc[2])
+                        fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction,
+                                               p.friction_velocity)
+                        apply_membrane_reaction(e, tm, bc, fm, cc + cf, model.tri, model.lock_tip,
+                                                state.f, state.damp)
+                        fj = fj + fm
+                        dmat = dmat + contact_damping_matrix(nrm, cc, cf)
+                        dang = dang + (cc + cf) * wp.dot(r, r)
+                    if has_domes:
+                        fd, dd, ds = dome_contacts(e, o, pw, vp, rad, kc, cc, state.tips,
+                                                   state.tip_vel, state.near_tip,
+                                                   state.near_tip_count, p)
+                        fj = fj + fd
+                        dmat = dmat + dd
+                        dang = dang + ds * wp.dot(r, r)
+                    force = force + fj
+                    torque = torque + wp.cross(r, fj)
+                wp.atomic_add(state.obj_force, e, o, force)
+                wp.atomic_add(state.obj_torque, e, o, torque)
+                wp.atomic_add(state.obj_damp, e, o, dmat)
+                wp.atomic_add(state.obj_damp_ang, e, o, dang)
+        # 3. integrate
+        for k in range(n_free):
+            n = model.free_nodes[k]
+            v = state.v[e, n] + state.f[e, n] * (dt / (model.node_mass[n] + dt * state.damp[e, n]))
+            if not (wp.length(v) <= p.max_speed):  # also catches NaN
+                state.status[e] = state.substep[e] + 1
+            state.v[e, n] = v
+            state.x[e, n] = state.x[e, n] + v * dt
+        for o in range(n_obj):
+            integrate_object(e, o, model, state, p)
+        state.substep[e] = state.substep[e] + 1
+
+
+# ----------------------------------------------------------------------------------
+# parallel (CUDA) kernels: one thread per element; sim.py captures a substep in a graph
+# ----------------------------------------------------------------------------------
+@wp.kernel
+def tips_parallel(state: State, p: Params):
+    e, t = wp.tid()
+    if state.status[e] == 0:
+        old = state.tips[e, t]
+        new = old + (state.targets[e, t] - old) * p.servo_alpha
+        state.tips[e, t] = new
+        state.tip_vel[e, t] = (new - old) / p.dt
+
+
+@wp.kernel
+def lock_nodes_parallel(model: Model, state: State):
+    e, k = wp.tid()
+    if state.status[e] == 0:
+        n = model.lock_nodes[k]
+        t = model.lock_tip[n]
+        state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
+        state.v[e, n] = state.tip_vel[e, t]
+
+
+@wp.kernel
+def init_forces_parallel(model: Model, state: State, p: Params):
+    e, k = wp.tid()
+    if state.status[e] == 0:
+        n = model.free_nodes[k]
+        state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
+        state.damp[e, n] = model.node_damp[n]
+
+
+@wp.kernel
+def triangles_parallel(model: Model, state: State, fab: Fabric):
+    e, k = wp.tid()
+    if state.status[e] == 0:
+        accumulate_triangle(e, model.active_tri[k], model.tri, model.tri_ca, model.tri_cb,
+                            model.tri_dminv, model.tri_area, state.x, state.v, state.f, fab)
+
+
+@wp.kernel
+def bending_parallel(model: Model, state: State, p: Params):
+    e, k = wp.tid()
+    if state.status[e] == 0:
+        accumulate_bending(e, k, model.bend_nodes, model.bend_w, model.bend_c, state.x, state.f,
+                           p.bending_stiffness)
+
+
+@wp.kernel
+def broadphase_parallel(model: Model, state: State, p: Params):
+    e, o = wp.tid()
+    if state.status[e] == 0:
+        broadphase(e, o, model, state, p)
+
+
+@wp.kernel
+def objects_prepare_parallel(state: State):
+    e, o = wp.tid()
+    state.obj_force[e, o] = wp.vec3(0.0)
+    state.obj_torque[e, o] = wp.vec3(0.0)
+    state.obj_damp[e, o] = wp.mat33(0.0)
+    state.obj_damp_ang[e, o] = 0.0
+
+
+@wp.kernel
+def contacts_parallel(model: Model, state: State, p: Params):
+    e, o, j = wp.tid()
+    if state.status[e] != 0 or state.lost[e, o] != 0:
+        return
+    if j < model.obj_sample_count[o]:
+        fj, tj, dj, aj = sample_contacts(e, o, model.obj_sample_start[o] + j, model, state, p)
+        wp.atomic_add(state.obj_force, e, o, fj)
+        wp.atomic_add(state.obj_torque, e, o, tj)
+        wp.atomic_add(state.obj_damp, e, o, dj)
+        wp.atomic_add(state.obj_damp_ang, e, o, aj)
+
+
+@wp.kernel
+def integrate_nodes_parallel(model: Model, state: State, p: Params):
+    e, k = wp.tid()
+    if state.status[e] == 0:
+        n = model.free_nodes[k]
+        v = state.v[e, n] + state.f[e, n] * (p.dt / (model.node_mass[n]
+                                                    + p.dt * state.damp[e, n]))
+        if not (wp.length(v) <= p.max_speed):
+            state.status[e] = state.substep[e] + 1
+        state.v[e, n] = v
+        state.x[e, n] = state.x[e, n] + v * p.dt
+
+
+@wp.kernel
+def integrate_objects_parallel(model: Model, state: State, p: Params):
+    e, o = wp.tid()
+    if state.status[e] == 0:
+        integrate_object(e, o, model, state, p)
+
+
+@wp.kernel
+def advance_substep(state: State):
+    e = wp.tid()
+    state.substep[e] = state.substep[e] + 1
+
+
+# ----------------------------------------------------------------------------------
+# diagnostics and quasi-static helpers
+# ----------------------------------------------------------------------------------
+@wp.kernel
+def total_energy(model: Model, state: State, p: Params, fab: Fabric,
+                 out: wp.array2d(dtype=float)):
+    """Per env: [kinetic (free nodes + objects), fabric elastic, bending, gravity] in J.
+    Gravity potential is ``-m g . x`` of free nodes and objects (zero at the origin)."""
+    e = wp.tid()
+    ke = float(0.0)
+    pe_g = float(0.0)
+    for k in range(model.free_nodes.shape[0]):
+        n = model.free_nodes[k]
+        m = model.node_mass[n]
+        v = state.v[e, n]
+        ke += 0.5 * m * wp.dot(v, v)
+        pe_g -= m * wp.dot(p.gravity, state.x[e, n])
+    el = float(0.0)
+    for k in range(model.active_tri.shape[0]):
+        t = model.active_tri[k]
+        el += fabric_triangle_energy(state.x[e, model.tri[t, 0]], state.x[e, model.tri[t, 1]],
+                                     state.x[e, model.tri[t, 2]], model.tri_ca[t],
+                                     model.tri_cb[t], model.tri_dminv[t], model.tri_area[t], fab)
+    be = float(0.0)
+    for k in range(model.bend_nodes.shape[0]):
+        bw = model.bend_w[k]
+        s = (state.x[e, model.bend_nodes[k, 0]] * bw[0]
+             + state.x[e, model.bend_nodes[k, 1]] * bw[1]
+             + state.x[e, model.bend_nodes[k, 2]] * bw[2]
+             + state.x[e, model.bend_nodes[k, 3]] * bw[3])
+        be += 0.5 * p.bending_stiffness * model.bend_c[k] * wp.dot(s, s)
+    for o in range(state.obj_pos.shape[1]):
+        if state.lost[e, o] == 0:
+            m = model.obj_mass[o]
+            v = state.obj_vel[e, o]
+            om = state.obj_angvel[e, o]
+            R = wp.quat_to_matrix(state.obj_rot[e, o])
+            iw = R * model.obj_inertia[o] * wp.transpose(R)
+            ke += 0.5 * m * wp.dot(v, v) + 0.5 * wp.dot(om, iw * om)
+            pe_g -= m * wp.dot(p.gravity, state.obj_pos[e, o])
+    out[e, 0] = ke
+    out[e, 1] = el
+    out[e, 2] = be
+    out[e, 3] = pe_g
+
+
+@wp.kernel
+def membrane_forces_kernel(tri: wp.array2d(dtype=wp.int32), ca: wp.array(dtype=wp.vec2),
+                           cb: wp.array(dtype=wp.vec2), dminv: wp.array(dtype=wp.mat22),
+                           area: wp.array(dtype=float), active: wp.array(dtype=wp.int32),
+                           bend_nodes: wp.array2d(dtype=wp.int32), bend_w: wp.array(dtype=wp.vec4),
+                           bend_c: wp.array(dtype=float), bending_stiffness: float,
+                           x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
+                           f: wp.array2d(dtype=wp.vec3), fab: Fabric):
+    """Fabric + bending forces only (no gravity, drag or contact) into ``f`` (zeroed by
+    the caller); for quasi-static solves and tests. One thread per environment."""
+    e = wp.tid()
+    for k in range(active.shape[0]):
+        accumulate_triangle(e, active[k], tri, ca, cb, dminv, area, x, v, f, fab)
+    if bending_stiffness > 0.0:
+        for k in range(bend_nodes.shape[0]):
+            accumulate_bending(e, k, bend_nodes, bend_w, bend_c, x, f, bending_stiffness)
