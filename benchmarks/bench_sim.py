@@ -4,7 +4,9 @@ Standard scene (issue 3): the paper's array from ``assets/array.toml``, d/2 memb
 one 50 mm box of 50 g resting near the centre, a vertical travelling wave of 10 mm
 amplitude (wavelength 0.2 m along +x, 1 Hz, ramped in over 0.2 s), tip targets updated
 every ``--control-dt`` s (0.2 s = the paper's 5 Hz policy rate). Both simulators run from
-rest after a short untimed warm-up (which also JIT-compiles Warp's kernels).
+rest after a short untimed warm-up (which also JIT-compiles Warp's kernels); their timed
+control steps are interleaved (ours, MuJoCo, ours, ...) so that load changes on a shared
+machine hit both sides alike.
 
 Our side: ``membrane_sim.sim.MembraneArraySim`` with the full default model (the
 nylon-spandex fabric from ``load_fabric()``, default ``SimConfig`` - its production time
@@ -123,14 +125,24 @@ RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner}
 # --------------------------------------------------------------------------------------
 # Timing
 # --------------------------------------------------------------------------------------
-def run_config(kind, geometry, n_envs, with_object, sim_seconds, control_dt, warmup, *,
-               divisor=2):
-    """Build, warm up, then time ``sim_seconds`` of the wave. Returns a dict of figures."""
-    kwargs = {"divisor": divisor} if kind == "ours" else {}
-    t_build = time.perf_counter()
-    runner = RUNNERS[kind](geometry, n_envs, with_object, **kwargs)
-    build_s = time.perf_counter() - t_build
-    runner.reset()
+def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, warmup, *,
+                divisor=2):
+    """Build each simulator in ``kinds``, warm them up, then time ``sim_seconds`` of the
+    wave with their control steps *interleaved* (ours, MuJoCo, ours, ...), so a change in
+    machine load during the run hits both sides alike. Returns ({kind: figures},
+    {kind: error text}) - a side that fails to build or step is dropped and reported."""
+    runners, build_s, errors = {}, {}, {}
+    for kind in kinds:
+        kwargs = {"divisor": divisor} if kind == "ours" else {}
+        t0 = time.perf_counter()
+        try:
+            runners[kind] = RUNNERS[kind](geometry, n_envs, with_object, **kwargs)
+            runners[kind].reset()
+        except Exception as exc:
+            errors[kind] = f"{type(exc).__name__}: {exc}"
+            traceback.print_exc(limit=3)
+            continue
+        build_s[kind] = time.perf_counter() - t0
     n_ctrl_warm = max(1, int(round(warmup / control_dt)))
     n_ctrl = max(1, int(round(sim_seconds / control_dt)))
 
@@ -138,29 +150,45 @@ def run_config(kind, geometry, n_envs, with_object, sim_seconds, control_dt, war
         one = _common.travelling_wave(geometry, t)
         return np.broadcast_to(one, (n_envs,) + one.shape).copy()
 
+    def guarded(kind, fn):
+        try:
+            fn()
+        except Exception as exc:
+            errors[kind] = f"{type(exc).__name__}: {exc}"
+            traceback.print_exc(limit=3)
+            runners.pop(kind, None)
+
     t = 0.0
     for _ in range(n_ctrl_warm):  # untimed: settles the object, compiles kernels
-        runner.step(targets_at(t), control_dt)
+        c = targets_at(t)
+        for kind, r in list(runners.items()):
+            guarded(kind, lambda r=r, c=c: r.step(c, control_dt))
         t += control_dt
-    start_xy = runner.object_xy()
+    start_xy = {k: r.object_xy() for k, r in runners.items()}
     commands = [targets_at(t + i * control_dt) for i in range(n_ctrl)]
-    watch = _common.Stopwatch()
-    with watch:
-        for c in commands:
-            runner.step(c, control_dt)
-    wall = watch.elapsed
+    watches = {k: _common.Stopwatch() for k in runners}
+    for c in commands:
+        for kind, r in list(runners.items()):
+            def timed(r=r, w=watches[kind], c=c):
+                with w:
+                    r.step(c, control_dt)
+            guarded(kind, timed)
     simulated = n_ctrl * control_dt
-    end_xy = runner.object_xy()
-    travel = (float(np.linalg.norm(end_xy - start_xy, axis=-1).mean())
-              if start_xy is not None else math.nan)
-    us = wall / (simulated / STEP) * 1e6
-    return {
-        "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": divisor,
-        "simulated_s": simulated, "wall_s": wall, "build_s": build_s,
-        "us_per_sim_step": us, "us_per_sim_step_per_env": us / n_envs,
-        "rtf": simulated / wall, "env_rtf": n_envs * simulated / wall,
-        "travel_mm": travel * 1e3, "describe": runner.describe(),
-    }
+    out = {}
+    for kind, r in runners.items():
+        wall = watches[kind].elapsed
+        end_xy = r.object_xy()
+        travel = (float(np.linalg.norm(end_xy - start_xy[kind], axis=-1).mean())
+                  if start_xy[kind] is not None else math.nan)
+        us = wall / (simulated / STEP) * 1e6
+        out[kind] = {
+            "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": divisor,
+            "simulated_s": simulated, "wall_s": wall, "build_s": build_s[kind],
+            "us_per_sim_step": us, "us_per_sim_step_per_env": us / n_envs,
+            "rtf": simulated / wall, "env_rtf": n_envs * simulated / wall,
+            "travel_mm": travel * 1e3, "describe": r.describe(),
+        }
+    return out, errors
 
 
 def seconds_for(n_envs, sim_seconds, control_dt):
@@ -207,33 +235,35 @@ def main() -> None:
     kinds = [k for k in ("ours", "mujoco")
              if not (k == "ours" and args.skip_ours) and not (k == "mujoco" and args.skip_mujoco)]
     results, failed = [], {}
-    for kind in kinds:
-        for with_object in (True, False):
-            for n in envs:
-                if kind in failed:
+    for with_object in (True, False):
+        for n in envs:
+            live = [k for k in kinds if k not in failed]
+            if not live:
+                break
+            secs = seconds_for(n, args.sim_seconds, args.control_dt)
+            out, errors = run_configs(live, geometry, n, with_object, secs, args.control_dt,
+                                      args.warmup)
+            for kind, why in errors.items():
+                failed[kind] = why
+                print(f"{kind}: could not run ({why})")
+            for kind in live:
+                if kind not in out:
                     continue
-                secs = seconds_for(n, args.sim_seconds, args.control_dt)
-                try:
-                    r = run_config(kind, geometry, n, with_object, secs, args.control_dt,
-                                   args.warmup)
-                except Exception as exc:  # report and carry on with the other side
-                    failed[kind] = f"{type(exc).__name__}: {exc}"
-                    print(f"{kind}: could not run ({failed[kind]})")
-                    traceback.print_exc(limit=3)
-                    continue
+                r = out[kind]
                 results.append(r)
                 print(f"  {kind:6s} n_envs={n:3d} object={with_object!s:5s} "
                       f"{r['us_per_sim_step']:10.1f} us/0.5ms  RTF {r['rtf']:8.3f}  "
                       f"({r['simulated_s']:.2f} s simulated in {r['wall_s']:.2f} s)", flush=True)
     d4 = None
     if "ours" in kinds and "ours" not in failed:
-        try:
-            d4 = run_config("ours", geometry, 1, True, seconds_for(1, args.sim_seconds,
-                                                                   args.control_dt),
-                            args.control_dt, args.warmup, divisor=4)
+        out, errors = run_configs(["ours"], geometry, 1, True,
+                                  seconds_for(1, args.sim_seconds, args.control_dt),
+                                  args.control_dt, args.warmup, divisor=4)
+        d4 = out.get("ours")
+        if d4:
             print(f"  ours   d/4 mesh, object, 1 env: {d4['us_per_sim_step']:.1f} us/0.5ms")
-        except Exception as exc:
-            print(f"ours d/4: could not run ({type(exc).__name__}: {exc})")
+        else:
+            print(f"ours d/4: could not run ({errors.get('ours')})")
 
     for kind in kinds:
         first = next((r for r in results if r["kind"] == kind), None)

@@ -35,8 +35,9 @@ Tips
     joint with ``timeconst = servo_time_constant``: MuJoCo's ``filterexact`` actuator state
     ``act`` follows the command as a first-order lag, ``act(t) = c + (act0 - c) e^{-t/tau}``,
     and a stiff critically damped position servo (``kp`` = ``servo_stiffness``) holds the
-    tip on ``act``. The servo adds a lag of about ``2 sqrt(m / kp)`` (under 2 ms at the
-    defaults, against ``tau`` = 50 ms). The tips are gravity-compensated; the flex vertex
+    tip on ``act``. The servo adds about ``2 sqrt(m / kp)`` (0.2 ms at the defaults) plus
+    one physics step of delay, against ``tau`` = 50 ms; the measured step response stays
+    within 3 % of ``1 - exp(-t / tau)`` (tests). The tips are gravity-compensated; the flex vertex
     at each tip is pinned to (lies at the origin of) its tip body, so the membrane's
     reaction loads the servo.
 Object
@@ -371,9 +372,10 @@ class MujocoFlexBatch:
       flex_radius: collision radius of the membrane triangles (m); the contact surface is
         this far above the mid-surface the nodes describe.
       solver: MuJoCo constraint solver, "CG" (default) or "Newton". On this scene CG
-        steps the box-on-membrane case about twice as fast as Newton (0.8-0.95 ms
-        against 1.5-2.4 ms per step, MuJoCo 4.0.1, one core) and equally fast without the
-        box, so the comparison uses MuJoCo's faster setting.
+        steps the box-on-membrane case about twice as fast as Newton (box at rest:
+        0.8-0.95 ms against 1.5-2.4 ms per step, MuJoCo 4.0.1, one core; the 2 s wave
+        trajectories agree to 0.13 mm) and equally fast without the box, so the
+        comparison uses MuJoCo's faster setting.
       solver_tolerance, solver_iterations: the solver's tolerance and iteration cap.
       bending: add MuJoCo's Kirchhoff shell bending (``elastic2d="both"``); off by default
         (``"stretch"``, a pure membrane): at 0.4 mm the plate rigidity is negligible next to
@@ -469,7 +471,6 @@ class MujocoFlexBatch:
             f'  <option timestep="{self.timestep:.9g}" integrator="{self.integrator}" '
             f'solver="{self.solver}" cone="elliptic" tolerance="{tolerance:.3g}" '
             f'iterations="{int(iterations)}" gravity="0 0 -9.81"/>',
-            '  <size memory="64M"/>',
             '  <worldbody>',
         ]
         # Tip bodies: three world-axis slides, gravity compensated, zero at neutral.
