@@ -3,7 +3,8 @@
 Each scene: four 1080p cameras round and above the array (positions jittered by 2 cm,
 so every scene re-locates its cameras from the four static AprilTags), one object tag
 (30 mm, AprilTag 36h11) at a random array position, yaw and a small tilt (the membrane
-is not flat), Gaussian blur sigma 0.6..1.5 px and noise sigma 2..5 grey levels.
+is not flat), 40 random clutter quadrilaterals, Gaussian blur sigma 0.6..1.5 px and
+noise sigma 2..5 grey levels.
 Printed:
 
 * position and yaw errors of the fused estimate (all cameras, triangulated) and, as the
@@ -118,17 +119,24 @@ def main(argv=None) -> None:
                                           cfg.max_age, cfg.moments_radius))
     stream.update(last_frames[:1])
     frames_pool = last_frames
-    t0 = time.perf_counter()
-    for i in range(args.fps_frames):
-        stream.update([frames_pool[i % len(frames_pool)]])
-    fps = args.fps_frames / (time.perf_counter() - t0)
     detector_only = ObjectTracker(cfg).detector
-    t0 = time.perf_counter()
-    for i in range(args.fps_frames):
-        detector_only.detect(frames_pool[i % len(frames_pool)])
-    det_fps = args.fps_frames / (time.perf_counter() - t0)
-    print(f"frame rate, one 1080p stream on one core: {fps:.1f} FPS (detector alone "
-          f"{det_fps:.1f} FPS); camera rate 30 FPS -> {fps / 30.0:.2f}x real time")
+
+    def per_frame(fn) -> np.ndarray:
+        times = []
+        for i in range(args.fps_frames):
+            t0 = time.perf_counter()
+            fn(frames_pool[i % len(frames_pool)])
+            times.append(time.perf_counter() - t0)
+        return np.array(times)
+
+    # Median frame time: robust to other processes sharing the cores.
+    full = per_frame(lambda f: stream.update([f]))
+    det = per_frame(detector_only.detect)
+    fps, det_fps = 1.0 / np.median(full), 1.0 / np.median(det)
+    print(f"frame rate, one 1080p stream on one core: {fps:.1f} FPS from the median frame "
+          f"time {np.median(full) * 1e3:.1f} ms (p95 {np.percentile(full, 95) * 1e3:.1f} ms, "
+          f"mean-based {1.0 / full.mean():.1f} FPS); detector alone {det_fps:.1f} FPS")
+    print(f"camera rate 30 FPS -> tracking runs at {fps / 30.0:.2f}x real time per camera")
     print("RESULT " + json.dumps({
         "pos_err_mm_median": round(float(np.median(fp)), 4),
         "pos_err_mm_p95": round(float(np.percentile(fp, 95)), 4),

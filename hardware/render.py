@@ -128,14 +128,23 @@ def _background(size, rng) -> np.ndarray:
 def render_frame(camera: CameraModel, tags: list[RenderedTag], *, rng: np.random.Generator,
                  blur_sigma: float = 1.0, noise_sigma: float = 3.0,
                  discs: list[tuple[np.ndarray, float]] = (),
-                 background: np.ndarray | None = None) -> np.ndarray:
+                 background: np.ndarray | None = None, clutter: int = 40) -> np.ndarray:
     """One grey 8-bit frame from ``camera`` (located). ``tags`` are drawn where they
     project; ``discs``: dark flat discs ``(centre (3,) m, radius m)`` lying flat (for the
-    moments tracker). ``blur_sigma`` px, ``noise_sigma`` grey levels."""
+    moments tracker). ``blur_sigma`` px, ``noise_sigma`` grey levels. ``clutter``: that
+    many random dark and light quadrilaterals (10..90 px: cables, screws, shadows) under
+    the tags, so the detector has false candidates to reject."""
     cv2 = _cv2()
     w, h = camera.size
     img = (background.copy() if background is not None
            else _background(camera.size, rng)).astype(np.float32)
+    for _ in range(int(clutter)):
+        c = rng.uniform([0, 0], [w, h])
+        size = rng.uniform(10, 90)
+        quad = c + rng.uniform(-0.5, 0.5, (4, 2)) * size + np.array(
+            [[-1, -1], [1, -1], [1, 1], [-1, 1]]) * size / 2
+        cv2.fillConvexPoly(img, np.round(quad).astype(np.int32),
+                           float(rng.choice([rng.uniform(10, 70), rng.uniform(200, 250)])))
     for centre, radius in discs:
         angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
         pts = np.asarray(centre, float) + radius * np.stack(

@@ -301,18 +301,20 @@ def locate_camera(camera: CameraModel, detections: dict[int, np.ndarray],
     return camera.with_pose(R, tvec.reshape(3))
 
 
-def triangulate(cameras: Sequence[CameraModel], pixels: Sequence[np.ndarray]) -> np.ndarray:
+def triangulate(cameras: Sequence[CameraModel], pixels: Sequence[np.ndarray], *,
+                robust: bool = False) -> np.ndarray:
     """Points seen by two or more located cameras -> array frame ``(n, 3)`` m.
 
     ``pixels[i]``: ``(n, 2)`` px in camera i (same points, same order). Each camera pair
     is triangulated with ``cv2.triangulatePoints`` on undistorted normalised coordinates
     and the pairs are averaged, weighted by the sine of their ray angle (a wide baseline
-    counts more than a narrow one)."""
+    counts more than a narrow one). ``robust``: take the coordinate-wise median of the
+    pair estimates instead (with 3+ cameras one bad view cannot drag the result)."""
     cv2 = _cv2()
     if len(cameras) < 2:
         raise ValueError("triangulation needs at least two cameras")
     norm = [c.undistort(p) for c, p in zip(cameras, pixels)]
-    total, weight = 0.0, 0.0
+    total, weight, estimates = 0.0, 0.0, []
     for a in range(len(cameras)):
         for b in range(a + 1, len(cameras)):
             X = cv2.triangulatePoints(cameras[a].projection(), cameras[b].projection(),
@@ -325,6 +327,9 @@ def triangulate(cameras: Sequence[CameraModel], pixels: Sequence[np.ndarray]) ->
             w = max(float(sine), 1e-6)
             total = total + w * pts
             weight += w
+            estimates.append(pts)
+    if robust and len(estimates) >= 3:
+        return np.median(np.stack(estimates), axis=0)
     return total / weight
 
 
@@ -353,12 +358,34 @@ def weighted_centroid(gray: np.ndarray, centre: np.ndarray, radius: float, *,
         patch = gray[y0:y1, x0:x1].astype(np.float32)
         background = float(np.median(patch))
         weights = np.clip((background - patch) if dark else (patch - background), 0.0, None)
+        weights = _keep_central_blob(weights, (c[0] - x0, c[1] - y0))
         m = cv2.moments(weights, binaryImage=False)
         if m["m00"] <= 1e-9:
             return result
         c = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]])
         result = (c, 0.5 * math.atan2(2.0 * m["mu11"], m["mu20"] - m["mu02"]))
     return result
+
+
+def _keep_central_blob(weights: np.ndarray, centre: tuple[float, float]) -> np.ndarray:
+    """Zero every weight outside the blob nearest ``centre`` (px, patch coordinates):
+    Otsu-threshold the weights, take the connected component closest to the centre,
+    grow it by 2 px (the blurred rim keeps its weight), so clutter elsewhere in the
+    window does not pull the centroid."""
+    cv2 = _cv2()
+    peak = float(weights.max())
+    if peak <= 0:
+        return weights
+    scaled = np.round(weights * (255.0 / peak)).astype(np.uint8)
+    _, binary = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    n, labels = cv2.connectedComponents(binary)
+    if n < 2:                      # nothing above the threshold
+        return weights
+    ys, xs = np.nonzero(labels)
+    d = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
+    keep = labels[ys[np.argmin(d)], xs[np.argmin(d)]]
+    mask = cv2.dilate((labels == keep).astype(np.uint8), np.ones((5, 5), np.uint8))
+    return weights * mask
 
 
 def backproject_to_plane(camera: CameraModel, pixel: np.ndarray, z: float) -> np.ndarray:
@@ -480,7 +507,7 @@ class ObjectTracker:
         if not cams:
             return None
         if len(cams) >= 2:
-            p = triangulate(cams, pix)[0]
+            p = triangulate(cams, pix, robust=True)[0]
         else:
             p = backproject_to_plane(cams[0], pix[0][0], obj.height)
         yaw = self.poses[obj.name].yaw

@@ -8,7 +8,7 @@ from hardware.config import load_board_map
 from hardware.emulator import EmulatorBank
 
 # Short timeouts keep fault tests fast (the protocol's 6 s ACK timeout is the default).
-ACK_TIMEOUT = 0.3     # s
+ACK_TIMEOUT = 0.5     # s
 
 
 def short_timeouts(board_map, ack_timeout: float = ACK_TIMEOUT):

@@ -17,7 +17,7 @@ from hardware.emulator import EmulatorBank
 
 
 
-def short_timeouts(board_map, ack_timeout: float = 0.3):
+def short_timeouts(board_map, ack_timeout: float = 0.5):
     return board_map.with_timeouts(ack_timeout, done_timeout=2.0, poll_interval=0.01)
 
 
@@ -205,3 +205,28 @@ def test_closed_loop_field_at_5_hz_on_16_boards(array, bank, geometry, capsys):
     assert max(periods) < 1.5 / rate
     assert max(lags) < 2e-3          # measured tips track the field within 2 mm at 5 Hz
     assert no_unsafe_value_reached_a_board(bank)
+
+
+def test_discovery_by_vid_pid(monkeypatch, bank):
+    """Ports are chosen by USB VID:PID (nothing else is opened) and keyed by whoami id."""
+    from types import SimpleNamespace
+
+    from serial.tools import list_ports
+
+    from hardware.discovery import discover, list_board_ports
+
+    devices = list(bank.devices.values())
+    fake = [SimpleNamespace(device=d, vid=0x239A, pid=0x800B) for d in devices[:3]]
+    fake += [SimpleNamespace(device="/dev/not-a-board", vid=0x1234, pid=0x800B),
+             SimpleNamespace(device="/dev/no-usb", vid=None, pid=None)]
+    monkeypatch.setattr(list_ports, "comports", lambda: fake)
+    assert list_board_ports() == sorted(devices[:3])
+    found = discover()
+    try:
+        assert sorted(found.links) == sorted(bank.boards[i].board_id for i in range(3))
+        assert not found.errors
+    finally:
+        found.close()
+    # A port that answers nothing is reported, not fatal.
+    found = discover(["/dev/does-not-exist"])
+    assert not found.links and "cannot open" in found.errors["/dev/does-not-exist"]

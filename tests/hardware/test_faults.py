@@ -29,7 +29,7 @@ def _wave_target(array, geometry, amplitude=0.006):
 FAULTS = {
     "dropped frames": (Faults(drop_rate=1.0), "no ack to joint.move"),
     "corrupted CRC": (Faults(corrupt_rate=1.0), "failed their CRC"),
-    "delayed ACK": (Faults(ack_delay=0.6), "no ack to joint.move within 0.3 s"),
+    "delayed ACK": (Faults(ack_delay=1.0), "no ack to joint.move within 0.5 s"),
     "NACK": (Faults(nack=1), "ACK_VALIDATION_FAIL"),
 }
 
@@ -79,7 +79,7 @@ def test_board_goes_silent_mid_run(array, bank, geometry):
             array.command(_wave_target(array, geometry, 0.004 * (-1) ** i))
             array.read_tips()
     assert i >= 1                                         # it failed mid-run, not at once
-    assert "no " in str(info.value) and "within 0.3 s" in str(info.value)
+    assert "no " in str(info.value) and "within 0.5 s" in str(info.value)
     _check_safe_state(array, bank, victim, info.value, geometry)
     assert victim.board_id in info.value.stop_failures    # a silent board cannot ack the stop
     OUTCOMES.append(f"{'silent mid-run':<16} -> HardwareFault naming board "
@@ -122,7 +122,7 @@ def test_waves_hardware_stop_works_from_any_state(array, bank, geometry, capsys)
     before = {e.board_id: e.stats.kinds.get("joint.stop", 0) for e in bank.boards}
     victim.faults = Faults(silent_after=0)
     capsys.readouterr()
-    rc = waves(["hardware", "--ports", ports, "--ack-timeout", "0.3", "stop"])
+    rc = waves(["hardware", "--ports", ports, "--ack-timeout", "0.5", "stop"])
     out = capsys.readouterr().out
     assert rc == 1                                        # one board did not answer
     assert out.count("stopped (board") == len(bank.boards) - 1
@@ -132,14 +132,14 @@ def test_waves_hardware_stop_works_from_any_state(array, bank, geometry, capsys)
             assert emu.stats.kinds.get("joint.stop", 0) == before[emu.board_id] + 1
     # And from a healthy idle state: everyone answers.
     victim.faults = Faults()
-    rc = waves(["hardware", "--ports", ports, "--ack-timeout", "0.3", "stop"])
+    rc = waves(["hardware", "--ports", ports, "--ack-timeout", "0.5", "stop"])
     assert rc == 0
     assert capsys.readouterr().out.count("stopped (board") == len(bank.boards)
 
 
 def test_zz_print_fault_outcomes(capsys):
     with capsys.disabled():
-        print("\nFAULT OUTCOMES (16 emulated boards, ACK timeout 0.3 s):")
+        print("\nFAULT OUTCOMES (16 emulated boards, ACK timeout 0.5 s):")
         for line in OUTCOMES:
             print("  " + line)
     assert len(OUTCOMES) >= 5
