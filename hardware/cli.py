@@ -251,15 +251,21 @@ def _wave(args, geometry, board_map, paths) -> int:
         steps = int(round(args.duration * args.rate))
         start = time.monotonic()
         errs, rhos = [], []
-        for i in range(steps):
-            t = i * period
-            target = neutral + disp(t)[None]
-            rhos.append(float(array.command(target)[0]))
-            measured = array.read_tips()
-            errs.append(float(np.abs(measured - target).max()))
-            sleep = start + (i + 1) * period - time.monotonic()
-            if sleep > 0:
-                array.wait(sleep)
+        try:
+            for i in range(steps):
+                t = i * period
+                target = neutral + disp(t)[None]
+                rhos.append(float(array.command(target)[0]))
+                measured = array.read_tips()
+                errs.append(float(np.abs(measured - target).max()))
+                sleep = start + (i + 1) * period - time.monotonic()
+                if sleep > 0:
+                    array.wait(sleep)
+        except KeyboardInterrupt:
+            failures = array.stop()
+            print("interrupted: StopCommand sent to every board"
+                  + (f" (not acknowledged by {sorted(failures)})" if failures else ""))
+            return 130
         elapsed = time.monotonic() - start
         array.command(neutral)
         array.wait_done()
