@@ -230,3 +230,18 @@ def test_discovery_by_vid_pid(monkeypatch, bank):
     # A port that answers nothing is reported, not fatal.
     found = discover(["/dev/does-not-exist"])
     assert not found.links and "cannot open" in found.errors["/dev/does-not-exist"]
+
+
+def test_boards_are_driven_concurrently(array, bank):
+    """Each board takes 0.1 s to ACK: 16 boards in sequence would take 1.6 s, one thread
+    per port takes about 0.1 s."""
+    from hardware.emulator import Faults
+
+    for emu in bank.boards:
+        emu.faults = Faults(ack_delay=0.1)
+    t = time.monotonic()
+    array.command(array.neutral_targets())
+    took = time.monotonic() - t
+    assert took < 0.5, took
+    for emu in bank.boards:
+        emu.faults = Faults()

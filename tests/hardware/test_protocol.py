@@ -376,3 +376,19 @@ def test_link_raises_on_crc_burst():
     link = P.BoardLink(port, name="fake", board_id=4, ack_timeout=5.0, crc_burst=3)
     with pytest.raises(P.CrcBurstError, match="board 4 on fake: 3 consecutive frames failed"):
         link.stop()
+
+
+def test_payload_with_start_and_end_bytes_is_read_by_length():
+    """A payload that itself contains 0xA6/0xA7 and even a whole inner frame is one frame."""
+    inner = P.encode_frame(b"\x01\x02")
+    payload = b"\xa6\xa7" + inner + b"\xa7\xa6"
+    frame = P.encode_frame(payload)
+    assert P.FrameReader().feed(b"\xa7\xa6\x01" + frame) == [payload]
+    # A real move whose float bytes contain 0xA6: value chosen so its float32 has one.
+    value = struct.unpack("<f", bytes([0xA6, 0xA7, 0x4C, 0x3D]))[0]
+    assert P.MIN_EXTENSION < value < P.MAX_EXTENSION
+    msg = P.move_message(0xA6, [value] * 12)
+    wire = P.encode_message(msg)
+    assert wire[3:-3].count(0xA6) >= 12
+    got = P.FrameReader().feed(wire)
+    assert len(got) == 1 and P.decode_message(got[0]) == msg
