@@ -135,12 +135,14 @@ def make_object(kind: str, size: float, *, mass: float | None = None):
 
 
 def build_scene(geometry: ArrayGeometry, objects, starts, *, n_envs: int = 1,
-                device: str = "cpu", divisor: int = 2, settle: float = 0.5, yaw=None):
+                device: str = "cpu", divisor: int = 2, settle: float = 0.5, yaw=None,
+                config=None):
     """A ``MembraneArraySim`` with ``objects`` resting at ``starts`` and settled.
 
     objects: list of ``RigidObject``. starts: ``(n_envs, n_objects, 2)`` m (or
     ``(n_objects, 2)`` for every env). settle: seconds held at neutral before returning.
-    yaw: optional ``(n_envs, n_objects)`` rad.
+    yaw: optional ``(n_envs, n_objects)`` rad. config: a ``membrane_sim.sim.SimConfig``
+    (default: the production settings).
     """
     from membrane_sim.fabric import load_fabric
     from membrane_sim.sim import MembraneArraySim
@@ -151,7 +153,7 @@ def build_scene(geometry: ArrayGeometry, objects, starts, *, n_envs: int = 1,
                                              yaw=float(yaw[e, j]))
                                 for j, obj in enumerate(objects)]) for e in range(n_envs)])
     sim = MembraneArraySim(geometry, load_fabric(), objects=list(objects), n_envs=n_envs,
-                           device=device, divisor=divisor)
+                           device=device, divisor=divisor, config=config)
     sim.reset(object_poses=poses)
     if settle > 0:
         sim.command(sim.neutral_targets())
