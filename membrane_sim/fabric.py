@@ -139,7 +139,7 @@ class FabricModel:
     poisson_ratio: float = 0.3
     pretension: float = 0.0
     strain_rate_damping: float = 0.02
-    air_damping: float = 2.0
+    air_damping: float = 20.0
     bending_stiffness: float = 5e-6
     source: str = "built-in defaults"
 
@@ -164,7 +164,7 @@ class FabricModel:
                          poisson_ratio: float = 0.3, pretension: float = 0.0,
                          areal_density: float = 0.2, thickness: float = 0.0004,
                          strain_limit: float = 0.7, strain_rate_damping: float = 0.02,
-                         air_damping: float = 2.0, bending_stiffness: float = 0.0
+                         air_damping: float = 20.0, bending_stiffness: float = 0.0
                          ) -> "FabricModel":
         """The isotropic linear (SVK) special case. Et in N/m, T0 in N/m, density kg/m^2."""
         return cls(kind="isotropic", youngs_modulus_times_thickness=youngs_modulus_times_thickness,
