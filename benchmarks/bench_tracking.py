@@ -31,7 +31,9 @@ def main(argv=None) -> None:
 
     from control.kinematics import ArrayGeometry
     from hardware.render import RenderedTag, default_cameras, render_frame, tag_rotation
-    from hardware.tracking import ObjectSpec, ObjectTracker, TrackingConfig, load_tracking_config
+    from hardware.tracking import (
+        ObjectSpec, ObjectTracker, TagDetector, TrackingConfig, load_tracking_config,
+    )
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=60, help="number of scenes (count)")
@@ -121,21 +123,25 @@ def main(argv=None) -> None:
     frames_pool = last_frames
     detector_only = ObjectTracker(cfg).detector
 
-    def per_frame(fn) -> np.ndarray:
-        times = []
-        for i in range(args.fps_frames):
+    robust = TagDetector(robust=True)
+    steps = {"full": lambda f: stream.update([f]), "det": detector_only.detect,
+             "default": robust.detect}
+    times: dict[str, list[float]] = {k: [] for k in steps}
+    # Interleaved, so all three see the same load from other processes; the median
+    # frame time is robust to what load spikes remain.
+    for i in range(args.fps_frames):
+        frame = frames_pool[i % len(frames_pool)]
+        for key, fn in steps.items():
             t0 = time.perf_counter()
-            fn(frames_pool[i % len(frames_pool)])
-            times.append(time.perf_counter() - t0)
-        return np.array(times)
-
-    # Median frame time: robust to other processes sharing the cores.
-    full = per_frame(lambda f: stream.update([f]))
-    det = per_frame(detector_only.detect)
+            fn(frame)
+            times[key].append(time.perf_counter() - t0)
+    full, det, default = (np.array(times[k]) for k in ("full", "det", "default"))
     fps, det_fps = 1.0 / np.median(full), 1.0 / np.median(det)
     print(f"frame rate, one 1080p stream on one core: {fps:.1f} FPS from the median frame "
           f"time {np.median(full) * 1e3:.1f} ms (p95 {np.percentile(full, 95) * 1e3:.1f} ms, "
           f"mean-based {1.0 / full.mean():.1f} FPS); detector alone {det_fps:.1f} FPS")
+    print(f"baseline: OpenCV's default 3-window thresholding {1.0 / np.median(default):.1f} FPS"
+          f" -> single-window pass is {np.median(default) / np.median(det):.2f}x faster")
     print(f"camera rate 30 FPS -> tracking runs at {fps / 30.0:.2f}x real time per camera")
     print("RESULT " + json.dumps({
         "pos_err_mm_median": round(float(np.median(fp)), 4),

@@ -238,15 +238,28 @@ def yaw_of_rotation(R: np.ndarray) -> float:
 
 class TagDetector:
     """AprilTag 36h11 detector (``cv2.aruco.ArucoDetector``); ``detect(gray)`` returns
-    ``{tag id: corners (4, 2) px}`` (sub-pixel refined, detector corner order)."""
+    ``{tag id: corners (4, 2) px}`` (sub-pixel refined, detector corner order).
 
-    def __init__(self, *, refine: str = "subpix"):
+    ``window`` px: adaptive-threshold window of the fast pass (one pass; OpenCV's default
+    runs three, 3..23 px, about 3x slower on 1080p). ``robust=True`` uses OpenCV's
+    default multi-window thresholding instead; ``ObjectTracker`` falls back to it when
+    the fast pass misses the static tags while locating a camera.
+    """
+
+    def __init__(self, *, refine: str = "subpix", window: int = 15, robust: bool = False):
         cv2 = _cv2()
         dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = {
             "none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
             "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG}[refine]
+        if not robust:
+            if window < 3:
+                raise ValueError(f"window must be >= 3 px, got {window}")
+            window = int(window) | 1                       # odd
+            params.adaptiveThreshWinSizeMin = window
+            params.adaptiveThreshWinSizeMax = window
+            params.adaptiveThreshWinSizeStep = 10
         self.detector = cv2.aruco.ArucoDetector(dictionary, params)
 
     def detect(self, image: np.ndarray) -> dict[int, np.ndarray]:
@@ -454,6 +467,8 @@ class ObjectTracker:
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             d = self.detector.detect(gray)
             if not self.cameras[i].located or relocate:
+                if not all(t.tag_id in d for t in self.config.static_tags):
+                    d = {**d, **self._robust_detector().detect(gray)}
                 located = locate_camera(self.cameras[i], d, self.config.static_tags)
                 if located is not None:
                     self.cameras[i] = located
@@ -468,6 +483,11 @@ class ObjectTracker:
                 # No fix in this update: report lost, never the stale pose as current.
                 self.poses[obj.name].lost = True
         return dict(self.poses)
+
+    def _robust_detector(self) -> TagDetector:
+        if getattr(self, "_robust", None) is None:
+            self._robust = TagDetector(robust=True)
+        return self._robust
 
     def _locate(self, obj: ObjectSpec, grays, dets, stamp) -> ObjectPose | None:
         seeing = [i for i, d in enumerate(dets)
