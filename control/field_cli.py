@@ -310,6 +310,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"env {e}: displacement ({d[0] * 1e3:+.1f}, {d[1] * 1e3:+.1f}, "
               f"{d[2] * 1e3:+.1f}) mm, {np.linalg.norm(d[:2]) * 1e3:.1f} mm at "
               f"{np.degrees(traj.heading()[e, 0]):.1f} deg, mean speed "
-              f"{traj.speed()[e, 0] * 1e3:.1f} mm/s, min rho {traj.rho[:, e].min():.3f}"
+              f"{traj.speed()[e, 0] * 1e3:.1f} mm/s, ends in cell "
+              f"{int(geometry.cell_at(traj.positions[-1, e, 0, :2]))}, min rho "
+              f"{traj.rho[:, e].min():.3f}"
               f"{', LOST' if traj.lost[e, 0] else ''}")
     return 0
