@@ -1,0 +1,120 @@
+"""Cell-primitive transfer success (paper Table II): a 15 mm cube from C_0 into its target.
+
+For at least 10 interior start cells (both orientations, seeded choice) every primitive is
+run at every heading available there: P0 across each of the 3 edges, P1 over each of the
+3 vertices, P2 about each vertex in both mirror variants (6), i.e. 12 transfers per cell.
+Each trial places the cube at C_0's centroid, commands the primitive's single target pose
+and holds it until the cube's centre is in the target cell (success) or the timeout. The
+baseline, measured in the same run, holds the neutral pose instead (one env per start
+cell: how often the cube drifts into a given neighbour on its own). ``--literal`` runs
+paper Table II as printed (the span projection then scales it, rho = 0.77 / 0.94 / 0.60)
+instead of the default nearest span-admissible poses. ``--sizes`` repeats the sweep for
+other cube edges (the paper: reliable up to about 40 mm). All trials of a size run as
+environments of one batched simulator. Last line: RESULT {"success_P0", "success_P1", "success_P2",
+"trials", ...} (fractions; trials = transfers of all three primitives at 15 mm).
+
+    python benchmarks/bench_cell_primitives.py [--cells 10] [--timeout 2.5] [--sizes 0.015]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from control.field_cli import build_scene, make_object
+from control.kinematics import ArrayGeometry
+from control.primitives import CellPrimitives, hold_until
+
+
+def interior_cells(geometry: ArrayGeometry, prims: CellPrimitives) -> np.ndarray:
+    """Cells from which all 12 transfers exist."""
+    return np.array([c for c in range(geometry.n_cells) if len(prims.moves(c)) == 12])
+
+
+def run_size(geometry, prims, cells, size, *, timeout, poll, device):
+    """Success per primitive for a cube of edge ``size`` (m); the baseline holds the
+    neutral pose with one env per start cell and counts a transfer when that cube visits
+    the trial's target cell."""
+    trials = [(key, int(c), slot, variant, target) for c in cells
+              for key, slot, variant, target in prims.moves(int(c))]
+    n, n_base = len(trials), len(cells)
+    disp = np.concatenate([
+        np.stack([prims.get(k, c, s, v).displacement(geometry) for k, c, s, v, _ in trials]),
+        np.zeros((n_base, geometry.n_tips, 3))])
+    targets = np.array([t for *_, t in trials])
+    sources = np.concatenate([[c for _, c, _, _, _ in trials], cells])
+    starts = geometry.cell_centroids[sources][:, None, :]
+    visited = [set() for _ in range(n_base)]
+
+    def done(objects):
+        cell = geometry.cell_at(objects.position[:, 0, :2])
+        alive = ~objects.lost[:, 0]
+        for b in range(n_base):
+            if alive[n + b]:
+                visited[b].add(int(cell[n + b]))
+        return np.concatenate([(cell[:n] == targets) & alive[:n], np.ones(n_base, bool)])
+
+    cube = make_object("cube", size)
+    sim = build_scene(geometry, [cube], starts, n_envs=n + n_base, device=device)
+    ok, elapsed = hold_until(sim, sim.neutral_targets() + disp, done, timeout=timeout,
+                             poll=poll)
+    ok = ok[:n]
+    base_index = {int(c): b for b, c in enumerate(cells)}
+    base = np.array([t in visited[base_index[c]] for _, c, _, _, t in trials])
+    keys = np.array([k for k, *_ in trials])
+    return {key: (float(ok[keys == key].mean()), float(base[keys == key].mean()),
+                  int(np.sum(keys == key))) for key in ("P0", "P1", "P2")}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cells", type=int, default=10, help="start cells (count, >= 10)")
+    p.add_argument("--timeout", type=float, default=2.5, help="hold time per transfer (s)")
+    p.add_argument("--poll", type=float, default=0.1, help="tracker check interval (s)")
+    p.add_argument("--sizes", type=float, nargs="+", default=[0.015],
+                   help="cube edges to test (m); the first is the RESULT's")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cell choice (integer)")
+    p.add_argument("--device", default="cpu", help="Warp device (cpu or cuda)")
+    p.add_argument("--literal", action="store_true",
+                   help="use Table II as printed (projected by rho) instead of the nearest "
+                        "span-admissible poses")
+    args = p.parse_args(argv)
+
+    geometry = ArrayGeometry.default()
+    prims = CellPrimitives(geometry, admissible=not args.literal)
+    pool = interior_cells(geometry, prims)
+    rng = np.random.default_rng(args.seed)
+    n_cells = min(max(args.cells, 1), len(pool))
+    cells = np.sort(rng.choice(pool, size=n_cells, replace=False))
+    print(f"{n_cells} start cells {cells.tolist()} of {len(pool)} interior; "
+          f"12 transfers each; timeout {args.timeout:g} s")
+    results = {}
+    for size in args.sizes:
+        t0 = time.perf_counter()
+        res = run_size(geometry, prims, cells, size, timeout=args.timeout, poll=args.poll,
+                       device=args.device)
+        results[size] = res
+        print(f"cube {size * 1e3:.0f} mm ({time.perf_counter() - t0:.1f} s wall):")
+        for key, (rate, base, count) in res.items():
+            print(f"  {key}: success {rate:.2f} over {count} trials; neutral-pose baseline "
+                  f"{base:.2f}; gain {rate - base:+.2f}")
+    first = results[args.sizes[0]]
+    result = {f"success_{k}": round(first[k][0], 3) for k in ("P0", "P1", "P2")}
+    result["trials"] = int(sum(first[k][2] for k in ("P0", "P1", "P2")))
+    result["trials_per_primitive"] = {k: first[k][2] for k in ("P0", "P1", "P2")}
+    result["baseline_neutral"] = {k: round(first[k][1], 3) for k in ("P0", "P1", "P2")}
+    result["cube_mm"] = round(args.sizes[0] * 1e3, 1)
+    result["table"] = "literal" if args.literal else "admissible"
+    result["start_cells"] = int(n_cells)
+    if len(args.sizes) > 1:
+        result["by_size_mm"] = {f"{s * 1e3:.0f}": {k: round(r[k][0], 3) for k in r}
+                                for s, r in results.items()}
+    print("RESULT " + json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
