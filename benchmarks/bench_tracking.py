@@ -10,6 +10,8 @@ Printed:
 * position and yaw errors of the fused estimate (all cameras, triangulated) and, as the
   baseline, of one camera alone (IPPE_SQUARE pose from camera 0);
 * the moments tracker's position error on a dark 30 mm disc (seeded 5 mm off);
+* the fused errors with lens distortion (known to the tracker) and with intrinsics the
+  tracker has wrong (focal length +1 %, principal point off by a few px);
 * frames per second of one camera stream on 1080p images, one core
   (``cv2.setNumThreads(1)``), cameras already located; the cameras run at 30 FPS.
 
@@ -115,6 +117,47 @@ def main(argv=None) -> None:
     print(f"{'moments, dark 30 mm disc':<34} {np.median(mp):9.3f}mm "
           f"{np.percentile(mp, 95):7.3f}mm {'-':>11} {'-':>8}")
     print(f"fused / one-camera median position error: {np.median(fp) / np.median(sp):.3f}")
+
+    # Robustness: lens distortion the tracker knows, and intrinsics it has wrong.
+    def scenario(n: int, *, dist, focal_error: float, pp_error, known_dist: bool):
+        errs, yerrs = [], []
+        for _ in range(n):
+            nominal = default_cameras(centre, rng=rng, jitter=0.02)
+            true = []
+            for c in nominal:
+                K = c.K.copy()
+                K[0, 0] *= 1 + focal_error
+                K[1, 1] *= 1 + focal_error
+                K[:2, 2] += pp_error
+                true.append(type(c)(c.name, K, np.asarray(dist, float), c.size, c.R, c.t))
+            p = np.array([rng.uniform(lo[0] + 0.02, hi[0] - 0.02),
+                          rng.uniform(lo[1] + 0.02, hi[1] - 0.02), z_tag])
+            R = tag_rotation(rng.uniform(-np.pi, np.pi), rng.uniform(0.0, np.radians(4.0)),
+                             rng.uniform(0, 2 * np.pi))
+            frames = [render_frame(c, static + [RenderedTag(obj.tag_id, p, R, obj.tag_size)],
+                                   rng=rng, blur_sigma=rng.uniform(0.6, 1.5),
+                                   noise_sigma=rng.uniform(2.0, 5.0)) for c in true]
+            cams = tuple(type(c)(c.name, c.K, np.asarray(dist if known_dist else np.zeros(5),
+                                                         float), c.size)
+                         for c in cfg.cameras)
+            pose = ObjectTracker(TrackingConfig(cams, cfg.static_tags, cfg.objects)).update(
+                frames)[obj.name]
+            errs.append(np.linalg.norm(pose.position - p) * 1e3 if not pose.lost else np.inf)
+            yerrs.append(abs(np.degrees((pose.yaw - np.arctan2(R[1, 0], R[0, 0]) + np.pi)
+                                        % (2 * np.pi) - np.pi)) if not pose.lost else np.inf)
+        return np.array(errs), np.array(yerrs)
+
+    n_rob = max(args.scenes // 3, 5)
+    for label, kw in [
+        ("barrel distortion k1=-0.08 (known)", dict(dist=[-0.08, 0.02, 0, 0, 0],
+                                                    focal_error=0.0, pp_error=[0, 0],
+                                                    known_dist=True)),
+        ("intrinsics off: f +1%, c +(3,-2) px", dict(dist=np.zeros(5), focal_error=0.01,
+                                                     pp_error=[3.0, -2.0], known_dist=True)),
+    ]:
+        e, y = scenario(n_rob, **kw)
+        print(f"{label:<34} {np.median(e):9.3f}mm {np.percentile(e, 95):7.3f}mm "
+              f"{np.median(y):9.3f}deg {np.percentile(y, 95):6.3f}deg  ({n_rob} scenes)")
 
     # Frame rate: one camera stream, located, 1080p, one core.
     stream = ObjectTracker(TrackingConfig(cfg.cameras[:1], cfg.static_tags, cfg.objects,

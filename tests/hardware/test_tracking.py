@@ -171,3 +171,22 @@ def test_waves_hardware_track_images(tmp_path, cfg, centre, capsys):
     assert abs(float(first[2]) - p[0] * 1e3) < 1.0 and abs(float(first[3]) - p[1] * 1e3) < 1.0
     assert abs(float(first[5]) - math.degrees(0.5)) < 1.0
     assert lines[2].split()[:2] == ["1", "puck"] and lines[2].endswith("lost")
+
+
+def test_lens_distortion_is_undistorted(cfg, centre):
+    """Cameras with barrel distortion (known to the tracker): still sub-millimetre."""
+    rng = np.random.default_rng(21)
+    dist = np.array([-0.08, 0.02, 0.0, 0.0, 0.0])
+    cams = [type(c)(c.name, c.K, dist, c.size, c.R, c.t) for c in default_cameras(centre)]
+    p = centre + [-0.06, 0.05, 0.03]
+    frames = [render_frame(c, _static(cfg) + [RenderedTag(10, p, tag_rotation(1.2), 0.03)],
+                           rng=rng) for c in cams]
+    tracker_cams = tuple(type(c)(c.name, c.K, dist, c.size) for c in cfg.cameras)
+    pose = ObjectTracker(TrackingConfig(tracker_cams, cfg.static_tags, cfg.objects)).update(
+        frames)["puck"]
+    assert np.linalg.norm(pose.position - p) < 5e-4 and _wrap_deg(pose.yaw - 1.2) < 0.5
+    # Ignoring the distortion costs accuracy: the test can fail.
+    naive = tuple(type(c)(c.name, c.K, np.zeros(5), c.size) for c in cfg.cameras)
+    bad = ObjectTracker(TrackingConfig(naive, cfg.static_tags, cfg.objects)).update(
+        frames)["puck"]
+    assert np.linalg.norm(bad.position - p) > np.linalg.norm(pose.position - p)
