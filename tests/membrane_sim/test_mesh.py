@@ -1,0 +1,45 @@
+"""Membrane triangulation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.kinematics import ArrayGeometry
+from membrane_sim.mesh import MembraneMesh
+
+
+@pytest.mark.parametrize("divisor", [2, 4, 8])
+def test_mesh_covers_footprint_with_tips_on_nodes(geometry, divisor):
+    mesh = MembraneMesh.build(geometry, divisor)
+    assert mesh.spacing == pytest.approx(geometry.pitch / divisor)
+    x0, x1, y0, y1 = mesh.footprint
+    assert (x1 - x0, y1 - y0) == pytest.approx((0.32475, 0.2625), abs=1e-4)  # ~325 x 263 mm
+    assert mesh.rest_area.sum() == pytest.approx((x1 - x0) * (y1 - y0), rel=1e-9)
+    np.testing.assert_allclose(mesh.rest_positions[mesh.tip_nodes, :2], geometry.lattice_xy,
+                               atol=1e-12)
+    # counter-clockwise, no slivers
+    p = mesh.rest_positions[mesh.triangles, :2]
+    cross = ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+             - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
+    assert np.all(cross > 0)
+    # bending stencils vanish on the flat sheet
+    n, w, _ = mesh.bending_stencils
+    assert np.abs(np.einsum("ek,ekd->ed", w, mesh.rest_positions[n])).max() < 1e-12
+
+
+def test_mesh_for_another_array(geometry):
+    other = ArrayGeometry.from_config(geometry.config.replace(n_cols=4, n_rows=6, pitch=0.05,
+                                                              footprint_margin=0.01))
+    mesh = MembraneMesh.build(other, 4)
+    assert len(mesh.tip_nodes) == 24 and np.all(mesh.tip_nodes >= 0)
+    lo, hi = other.bounds
+    x0, x1, y0, y1 = mesh.footprint
+    assert x0 == pytest.approx(lo[0] - 0.01) and y1 == pytest.approx(hi[1] + 0.01)
+    assert mesh.rest_area.sum() == pytest.approx((x1 - x0) * (y1 - y0), rel=1e-9)
+
+
+def test_rejects_bad_divisor(geometry):
+    for bad in (0, 1, 3, 2.5):
+        with pytest.raises(ValueError, match="divisor"):
+            MembraneMesh.build(geometry, bad)
