@@ -137,6 +137,11 @@ class HardwareArray(Array):
                 results[b] = fut.result()
             except BoardError as exc:
                 errors.append(exc)
+            except UnsafeCommandError:
+                raise                      # nothing was sent: a host-side refusal
+            except Exception as exc:       # anything else on a board thread is a fault too
+                errors.append(BoardError(f"{type(exc).__name__}: {exc}", board_id=b,
+                                         port=self.links[b].name))
         if errors:
             self._fail(errors)
         return results
@@ -301,6 +306,8 @@ class HardwareArray(Array):
                 return None
             except BoardError as exc:
                 return str(exc)
+            except Exception as exc:      # stop must reach every other board regardless
+                return f"board {b} on {link.name}: {type(exc).__name__}: {exc}"
 
         futures = {b: self._pool.submit(one, b, self.links[b]) for b in self.ids}
         return {b: err for b, f in futures.items() if (err := f.result()) is not None}

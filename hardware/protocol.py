@@ -44,6 +44,13 @@ import numpy as np
 
 from hardware import delta_array_pb2 as pb
 
+try:                                    # pyserial's POSIX backend raises termios.error too
+    import termios as _termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, _termios.error)
+except ImportError:  # pragma: no cover - Windows
+    _PORT_ERRORS = (OSError,)
+
 __all__ = [
     "START_BYTE", "END_BYTE", "MAX_PAYLOAD", "MAX_HUNT", "N_MOTORS", "MAX_TRAJECTORY_ROWS",
     "MIN_EXTENSION", "MAX_EXTENSION", "BROADCAST_ID", "DEFAULT_ACK_TIMEOUT",
@@ -487,10 +494,13 @@ class BoardLink:
         """Frame and write one message (safety-checked by ``encode_message``)."""
         data = encode_message(msg)
         with self._lock:
-            self.port.write(data)
-            flush = getattr(self.port, "flush", None)
-            if flush is not None:
-                flush()
+            try:
+                self.port.write(data)
+                flush = getattr(self.port, "flush", None)
+                if flush is not None:
+                    flush()
+            except _PORT_ERRORS as exc:     # pyserial's SerialException is an OSError
+                raise self._error(BoardSilentError, f"port error while writing: {exc}") from exc
             self.stats.sent += 1
             kind = message_kind(msg)
             self.stats.sent_kinds[kind] = self.stats.sent_kinds.get(kind, 0) + 1
@@ -513,8 +523,12 @@ class BoardLink:
                     if self._inbox:
                         continue
                     return None
-                waiting = getattr(self.port, "in_waiting", 0) or 0
-                chunk = self.port.read(max(1, min(int(waiting), 4096)))
+                try:
+                    waiting = getattr(self.port, "in_waiting", 0) or 0
+                    chunk = self.port.read(max(1, min(int(waiting), 4096)))
+                except _PORT_ERRORS as exc:
+                    raise self._error(BoardSilentError,
+                                      f"port error while reading: {exc}") from exc
                 if chunk:
                     self._take(self.reader.feed(chunk))
                 if self.reader.hunted > MAX_HUNT:
@@ -563,7 +577,10 @@ class BoardLink:
         with self._lock:
             reset = getattr(self.port, "reset_input_buffer", None)
             if reset is not None:
-                reset()
+                try:
+                    reset()
+                except _PORT_ERRORS as exc:
+                    raise self._error(BoardSilentError, f"port error: {exc}") from exc
             self._inbox.clear()
             self.reader.flush()
 
@@ -655,4 +672,7 @@ class BoardLink:
     def close(self) -> None:
         close = getattr(self.port, "close", None)
         if close is not None:
-            close()
+            try:
+                close()
+            except _PORT_ERRORS:
+                pass                       # already gone (unplugged)

@@ -143,3 +143,13 @@ def test_zz_print_fault_outcomes(capsys):
         for line in OUTCOMES:
             print("  " + line)
     assert len(OUTCOMES) >= 5
+
+
+def test_unplugged_board_is_a_fault(array, bank, geometry):
+    """The device disappears (emulator closed: the pty's other end is gone)."""
+    victim = bank.boards[VICTIM]
+    victim.close()
+    with pytest.raises(HardwareFault, match=f"board {victim.board_id}") as info:
+        array.command(_wave_target(array, geometry))
+        array.read_tips()
+    _check_safe_state(array, bank, victim, info.value, geometry)
