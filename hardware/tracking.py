@@ -48,7 +48,7 @@ __all__ = [
     "CameraModel", "StaticTag", "ObjectSpec", "TrackingConfig", "TagDetector",
     "tag_object_points", "tag_pose", "locate_camera", "triangulate", "weighted_centroid",
     "backproject_to_plane", "ObjectPose", "ObjectTracker", "load_tracking_config",
-    "make_tracker", "iter_frames", "yaw_of_rotation",
+    "make_tracker", "iter_frames", "yaw_of_rotation", "TrackerThread",
 ]
 
 
@@ -606,3 +606,57 @@ def iter_frames(*, camera: int | None = None, images: str | Path | None = None,
     for path in _images_in(folder):
         yield [cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)] + [None] * (n_cameras - 1)
 
+
+
+class TrackerThread:
+    """Runs an ``ObjectTracker`` on a frame source in a background thread, so that
+    ``HardwareArray(tracker=TrackerThread(...))`` answers ``read_objects()`` with the
+    latest poses while the control loop runs.
+
+    ``frames``: an iterator of per-camera frame lists (``iter_frames``). ``read_objects``
+    and ``poses`` are safe to call from any thread; a pose older than the tracker's
+    ``max_age`` reads as lost. ``stop()`` ends the thread; ``frames_processed`` and
+    ``error`` (an exception from the source, if any) report how it went.
+    """
+
+    def __init__(self, tracker: ObjectTracker, frames: Iterator[list[np.ndarray | None]]):
+        import threading
+
+        self.tracker = tracker
+        self._frames = frames
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.frames_processed = 0
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="tracker", daemon=True)
+
+    def start(self) -> "TrackerThread":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            for frames in self._frames:
+                if self._stop.is_set():
+                    break
+                with self._lock:
+                    self.tracker.update(frames)
+                    self.frames_processed += 1
+        except Exception as exc:  # reported, never silently lost
+            self.error = exc
+
+    def poses(self) -> dict[str, ObjectPose]:
+        with self._lock:
+            return {k: ObjectPose(v.position.copy(), v.yaw, v.lost, v.source, v.stamp,
+                                  v.n_cameras) for k, v in self.tracker.poses.items()}
+
+    def read_objects(self, now: float | None = None):
+        with self._lock:
+            return self.tracker.read_objects(now)
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)

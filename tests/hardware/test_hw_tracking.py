@@ -190,3 +190,32 @@ def test_lens_distortion_is_undistorted(cfg, centre):
     bad = ObjectTracker(TrackingConfig(naive, cfg.static_tags, cfg.objects)).update(
         frames)["puck"]
     assert np.linalg.norm(bad.position - p) > np.linalg.norm(pose.position - p)
+
+
+def test_tracker_thread_feeds_the_hardware_array(cfg, centre, bank, board_map, geometry):
+    """A background tracker answers HardwareArray.read_objects with a fresh pose."""
+    import time
+
+    from hardware.array import HardwareArray
+    from hardware.tracking import TrackerThread
+
+    rng = np.random.default_rng(2)
+    cams = default_cameras(centre)
+    p = centre + [0.04, 0.01, 0.03]
+    frames = [render_frame(c, _static(cfg) + [RenderedTag(10, p, tag_rotation(-0.4), 0.03)],
+                           rng=rng) for c in cams]
+    thread = TrackerThread(ObjectTracker(cfg), iter([frames, frames, frames])).start()
+    thread.join(timeout=20)
+    assert thread.error is None and thread.frames_processed == 3
+    arr = HardwareArray.connect(geometry, board_map, paths=list(bank.devices.values()),
+                                tracker=thread, push_calibration=False)
+    try:
+        states = thread.read_objects(now=thread.poses()["puck"].stamp)
+        assert states.position.shape == (1, 1, 3) and not states.lost[0, 0]
+        assert np.linalg.norm(states.position[0, 0] - p) < 1e-3
+        assert _wrap_deg(states.yaw[0, 0] + 0.4) < 0.5
+        assert thread.read_objects(now=time.monotonic() + 1.0).lost[0, 0]   # stale -> lost
+        assert arr.read_objects().n_objects == 1
+    finally:
+        arr.close()
+        thread.stop()
