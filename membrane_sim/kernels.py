@@ -57,7 +57,7 @@ wp.config.quiet = True
 wp.set_module_options({"enable_backward": False})
 
 GRID = 16            # contact grid cells per side, per object
-GRID_SLOTS = 32      # triangles per grid cell
+GRID_SLOTS = 64      # triangles per grid cell
 MAX_NEAR_TIPS = 32
 
 
@@ -119,6 +119,9 @@ class Model:
     bend_nodes: wp.array2d(dtype=wp.int32)   # (n_bend, 4)
     bend_w: wp.array(dtype=wp.vec4)          # (n_bend,)
     bend_c: wp.array(dtype=float)            # 3/(A1+A2), 1/m^2
+    bend_row: wp.array(dtype=wp.int32)       # (n_free + 1,) CSR rows of the bending operator
+    bend_col: wp.array(dtype=wp.int32)       # node of each entry
+    bend_val: wp.array(dtype=float)          # sum_e c_e K_e K_e^T entries, 1/m^2
     contact_tri: wp.array(dtype=wp.int32)    # triangles objects can touch
     contact_tri_rest: wp.array(dtype=wp.vec2)  # their rest centroids (xy), m
     # objects (static)
@@ -158,6 +161,8 @@ class State:
     grid_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, GRID*GRID*GRID_SLOTS)
     near_zmax: wp.array2d(dtype=float)      # (E, n_obj) m, highest membrane/dome point near
     grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
+    tri_lo: wp.array2d(dtype=wp.vec3)       # (E, n_tri) AABB of candidate triangles at the
+    tri_hi: wp.array2d(dtype=wp.vec3)       # last rebuild, grown by the margin, m
     near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, MAX_NEAR_TIPS)
     near_tip_count: wp.array2d(dtype=wp.int32)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
@@ -347,6 +352,18 @@ def accumulate_bending(e: int, k: int, nodes: wp.array2d(dtype=wp.int32),
     wp.atomic_add(f, e, n3, s * wk[3])
 
 
+@wp.func
+def bending_row(e: int, k: int, row: wp.array(dtype=wp.int32), col: wp.array(dtype=wp.int32),
+                val: wp.array(dtype=float), x: wp.array2d(dtype=wp.vec3)):
+    """Row k (free node k) of the constant bending operator applied to the positions:
+    ``sum_j Q_kj x_j`` (m/m^2); the force is ``-B`` times it. Same forces as the per-edge
+    stencils (``accumulate_bending``), gathered per node: no atomics, no lock-node rows."""
+    acc = wp.vec3(0.0)
+    for q in range(row[k], row[k + 1]):
+        acc = acc + x[e, col[q]] * val[q]
+    return acc
+
+
 # ----------------------------------------------------------------------------------
 # contact helpers
 # ----------------------------------------------------------------------------------
@@ -415,7 +432,9 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
                             grid_origin: wp.array2d(dtype=wp.vec3),
                             grid_count: wp.array3d(dtype=wp.int32),
                             grid_zmax: wp.array3d(dtype=float),
-                            grid_tri: wp.array3d(dtype=wp.int32)):
+                            grid_tri: wp.array3d(dtype=wp.int32),
+                            tri_lo: wp.array2d(dtype=wp.vec3),
+                            tri_hi: wp.array2d(dtype=wp.vec3)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
     binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m)."""
     best_pen = float(0.0)
@@ -431,6 +450,11 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
     count = grid_count[e, o, cell]
     for k in range(count):
         t = grid_tri[e, o, cell * GRID_SLOTS + k]
+        lo = tri_lo[e, t]
+        hi = tri_hi[e, t]
+        # The boxes were grown by sample radius + skin + margin at the rebuild.
+        if pw[0] < lo[0] or pw[0] > hi[0] or pw[1] < lo[1] or pw[1] > hi[1] or pw[2] > hi[2]:
+            continue
         a = x[e, tri[t, 0]]
         b = x[e, tri[t, 1]]
         c = x[e, tri[t, 2]]
@@ -558,7 +582,8 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     if pw[2] - reach <= state.near_zmax[e, o]:
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_origin, state.grid_count,
-                                                  state.grid_zmax, state.grid_tri)
+                                                  state.grid_zmax, state.grid_tri, state.tri_lo,
+                                                  state.tri_hi)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -618,6 +643,8 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         if c[2] - half > hi_z:
             continue
+        state.tri_lo[e, t] = wp.vec3(lo_x, lo_y, -1.0e9)
+        state.tri_hi[e, t] = wp.vec3(hi_x, hi_y, hi_z)
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
         ix1 = wp.clamp(int(wp.floor((hi_x - x0) / cs)), 0, GRID - 1)
         iy0 = wp.clamp(int(wp.floor((lo_y - y0) / cs)), 0, GRID - 1)
@@ -698,7 +725,6 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     n_lock = model.lock_nodes.shape[0]
     n_free = model.free_nodes.shape[0]
     n_active = model.active_tri.shape[0]
-    n_bend = model.bend_nodes.shape[0]
     dt = p.dt
     for _s in range(n_substeps):
         if state.status[e] != 0:
@@ -726,9 +752,11 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             accumulate_triangle(e, model.active_tri[k], model.tri, model.tri_ca, model.tri_cb,
                                 model.tri_dminv, model.tri_area, state.x, state.v, state.f, fab)
         if p.bending_stiffness > 0.0:
-            for k in range(n_bend):
-                accumulate_bending(e, k, model.bend_nodes, model.bend_w, model.bend_c, state.x,
-                                   state.f, p.bending_stiffness)
+            for k in range(n_free):
+                state.f[e, model.free_nodes[k]] = (
+                    state.f[e, model.free_nodes[k]]
+                    - bending_row(e, k, model.bend_row, model.bend_col, model.bend_val, state.x)
+                    * p.bending_stiffness)
         for o in range(n_obj):
             state.obj_force[e, o] = wp.vec3(0.0)
             state.obj_torque[e, o] = wp.vec3(0.0)
@@ -764,7 +792,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                     fj = wp.vec3(0.0)
                     tm, bc, nrm, pen = membrane_contact_search(
                         e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
-                        state.grid_count, state.grid_zmax, state.grid_tri)
+                        state.grid_count, state.grid_zmax, state.grid_tri, state.tri_lo,
+                        state.tri_hi)
                     if tm >= 0:
                         i0 = model.tri[tm, 0]
                         i1 = model.tri[tm, 1]
@@ -848,8 +877,9 @@ def triangles_parallel(model: Model, state: State, fab: Fabric):
 def bending_parallel(model: Model, state: State, p: Params):
     e, k = wp.tid()
     if state.status[e] == 0:
-        accumulate_bending(e, k, model.bend_nodes, model.bend_w, model.bend_c, state.x, state.f,
-                           p.bending_stiffness)
+        n = model.free_nodes[k]
+        state.f[e, n] = state.f[e, n] - bending_row(e, k, model.bend_row, model.bend_col,
+                                                    model.bend_val, state.x) * p.bending_stiffness
 
 
 @wp.kernel

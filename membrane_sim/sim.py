@@ -11,8 +11,9 @@ Data flow per ``step(tip_targets, duration)``::
 Time stepping: ``physics_dt`` (0.5 ms = 2 kHz, the paper's rate) is split into
 ``substeps`` substeps (``SimConfig.substeps``; ``None`` derives the smallest count that
 satisfies the explicit stability bound ``dt_sub <= safety * 2 / omega_max`` for the
-stiffest fabric state: tangent modulus at 1.1 x the strain limit, shear, bending and
-contact stiffness, per node against its lumped mass, Gershgorin row sums). ``duration``
+stiffest fabric state, the sheet stretched to the 70 % strain limit everywhere, with
+``omega_max`` from a power iteration on the simulator's own forces, plus contact
+stiffness; see ``_stability_dt``). ``duration``
 of a ``step`` must be a whole number of physics steps.
 
 Frames and units: array frame, SI. Object orientation quaternions are ``(w, x, y, z)``
@@ -47,7 +48,9 @@ class SimConfig:
 
     physics_dt: s, the physics (control-visible) step; 0.5 ms is the paper's 2 kHz.
     substeps: substeps per physics step; None = derived from the stability bound.
-    stability_safety: fraction of the explicit stability limit used when deriving.
+    stability_safety: fraction of the explicit stability limit used when deriving
+        (the limit is computed for the sheet stretched to the strain limit everywhere;
+        the margin covers local strains beyond it).
     gravity: m/s^2, array frame.
     contact_stiffness: N/m^3, contact pressure per metre of penetration.
     contact_damping: N s/m^3, contact pressure per m/s of approach speed.
@@ -68,9 +71,9 @@ class SimConfig:
 
     physics_dt: float = 5e-4
     substeps: int | None = None
-    stability_safety: float = 1.0
+    stability_safety: float = 0.95
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    contact_stiffness: float = 3.0e6
+    contact_stiffness: float = 1.5e6
     contact_damping: float = 3.0e3
     friction: float = 0.4
     friction_velocity: float = 2e-3
@@ -129,29 +132,36 @@ class SimState:
 
 
 def _stability_dt(mesh: MembraneMesh, fabric: FabricModel, free: np.ndarray,
-                  mass: np.ndarray, ca: np.ndarray, cb: np.ndarray, bend_k: float,
-                  contact_stiffness: float) -> float:
-    """Estimated largest stable substep (s) of the explicit elastic update.
+                  mass: np.ndarray, contact_stiffness: float, *, iterations: int = 40) -> float:
+    """Largest stable substep (s) of the explicit elastic update, ``2 / omega_max``.
 
-    ``omega_max^2 ~= 1.5 max_i K_ii / m_i`` with ``K_ii`` the diagonal of the tangent
-    stiffness at the stiffest fabric state (tangent modulus at 1.1 x the strain limit for
-    both fibre families, shear tangent at gamma = 1), plus bending and contact stiffness;
-    1.5 is the ratio of the largest eigenvalue to the diagonal of the triangular-lattice
-    Laplacian. ``dt_max = 2 / omega_max``. Checked against explicit runs of the stretched
-    sheet in tests/membrane_sim/test_solver.py.
+    ``omega_max^2`` is the largest eigenvalue of ``M^-1 K`` (free nodes) with ``K`` the
+    tangent stiffness of the fabric and bending in the stiffest state the fabric is meant
+    for: the whole sheet stretched uniformly to the strain limit (70 %) in every
+    direction. It is found by power iteration on finite differences of the simulator's
+    own force routine; the contact stiffness adds ``k_contact / rho_A`` (node on a fully
+    covered patch). Damping is integrated implicitly and does not limit the step.
     """
-    k_fibre = fabric.max_tangent_stiffness() + fabric.max_shear_tangent()
-    coef_a = np.stack([-(ca[:, 0] + ca[:, 1]), ca[:, 0], ca[:, 1]], axis=1)  # (n_tri, 3)
-    coef_b = np.stack([-(cb[:, 0] + cb[:, 1]), cb[:, 0], cb[:, 1]], axis=1)
-    diag = mesh.rest_area[:, None] * k_fibre * (coef_a ** 2 + coef_b ** 2)
-    active = ~mesh.lock_triangles
-    k_node = np.zeros(mesh.n_nodes)
-    np.add.at(k_node, mesh.triangles[active].reshape(-1), diag[active].reshape(-1))
-    nodes, w, c = mesh.bending_stencils
-    if bend_k > 0 and len(nodes):
-        np.add.at(k_node, nodes.reshape(-1), (bend_k * c[:, None] * w ** 2).reshape(-1))
-    k_node += contact_stiffness * mesh.node_area
-    omega2 = 1.5 * np.max(k_node[free] / mass[free]) if free.any() else 0.0
+    x0 = mesh.rest_positions.copy()
+    centre = x0[:, :2].mean(axis=0)
+    x0[:, :2] = centre + (1.0 + fabric.strain_limit) * (x0[:, :2] - centre)
+    undamped = fabric.undamped()
+    f0 = membrane_forces(mesh, undamped, x0)[0]
+    rng = np.random.default_rng(0)
+    v = np.zeros_like(x0)
+    v[free] = rng.normal(size=(int(free.sum()), 3))
+    v /= np.linalg.norm(v)
+    h = 1e-5  # m
+    lam = 0.0
+    for _ in range(iterations):
+        kv = -(membrane_forces(mesh, undamped, x0 + h * v)[0] - f0) / h
+        w = np.zeros_like(v)
+        w[free] = kv[free] / mass[free, None]
+        norm = float(np.linalg.norm(w))
+        if not norm > 0:
+            break
+        lam, v = norm, w / norm
+    omega2 = 1.05 * lam + contact_stiffness / fabric.areal_density  # 5 % for the iteration
     return 2.0 / math.sqrt(omega2) if omega2 > 0 else math.inf
 
 
@@ -206,8 +216,8 @@ class MembraneArraySim(Array):
         a, b = _material_axes(fab)
         dminv = mesh.inverse_rest
         ca, cb = dminv @ a, dminv @ b
-        self._stable_dt = _stability_dt(mesh, fab, free, self.node_mass, ca, cb,
-                                        fab.bending_stiffness, cfg.contact_stiffness)
+        self._stable_dt = _stability_dt(mesh, fab, free, self.node_mass,
+                                        cfg.contact_stiffness)
         if cfg.substeps is None:
             self.substeps = max(1, int(math.ceil(cfg.physics_dt
                                                  / (cfg.stability_safety * self._stable_dt))))
@@ -243,6 +253,10 @@ class MembraneArraySim(Array):
         m.bend_nodes = arr(bn.astype(np.int32).reshape(-1, 4), wp.int32)
         m.bend_w = arr(bw.astype(f32).reshape(-1, 4), wp.vec4)
         m.bend_c = arr(bc.astype(f32), float)
+        row, col, val = _bending_rows(mesh, free)
+        m.bend_row = arr(row, wp.int32)
+        m.bend_col = arr(col, wp.int32)
+        m.bend_val = arr(val.astype(f32), float)
         # Objects touch every triangle, except lock triangles under a dome cap (the cap
         # covers the lock patch: dome base radius >= lock radius).
         gcfg = geometry.config
@@ -320,6 +334,8 @@ class MembraneArraySim(Array):
         s.grid_zmax = wp.zeros((E, n_o, G2), dtype=float, device=dev)
         s.grid_tri = wp.zeros((E, n_o, G2 * K.GRID_SLOTS), dtype=wp.int32, device=dev)
         s.grid_overflow = wp.zeros(E, dtype=wp.int32, device=dev)
+        s.tri_lo = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
+        s.tri_hi = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
         s.near_zmax = wp.zeros((E, n_o), dtype=float, device=dev)
         s.near_tip = wp.zeros((E, n_o, K.MAX_NEAR_TIPS), dtype=wp.int32, device=dev)
         s.near_tip_count = wp.zeros((E, n_o), dtype=wp.int32, device=dev)
@@ -529,8 +545,8 @@ class MembraneArraySim(Array):
                       device=dev)
             wp.launch(K.triangles_parallel, dim=(E, m.active_tri.shape[0]),
                       inputs=[m, s, self._fabric_struct], device=dev)
-            if self.fabric.bending_stiffness > 0 and m.bend_nodes.shape[0]:
-                wp.launch(K.bending_parallel, dim=(E, m.bend_nodes.shape[0]), inputs=[m, s, p],
+            if self.fabric.bending_stiffness > 0 and m.bend_col.shape[0]:
+                wp.launch(K.bending_parallel, dim=(E, m.free_nodes.shape[0]), inputs=[m, s, p],
                           device=dev)
             if self.n_objects:
                 max_s = int(max(o.n_samples for o in self.objects))
@@ -656,6 +672,26 @@ class MembraneArraySim(Array):
         tips = self.read_tips()
         self._targets_np = tips
         self._state.targets.assign(tips.astype(np.float32))
+
+
+def _bending_rows(mesh: MembraneMesh, free: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR rows, for the free nodes in order, of ``Q = sum_e c_e K_e K_e^T`` (1/m^2), the
+    constant operator of the isometric bending energy ``E = B/2 x^T Q x``."""
+    import scipy.sparse as sp
+
+    nodes, w, c = mesh.bending_stencils
+    n = mesh.n_nodes
+    if len(nodes) == 0:
+        q = sp.csr_matrix((n, n))
+    else:
+        rows = np.repeat(nodes, 4, axis=1).reshape(-1)
+        cols = np.tile(nodes, (1, 4)).reshape(-1)
+        vals = (c[:, None, None] * w[:, :, None] * w[:, None, :]).reshape(-1)
+        q = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+    q = q[np.flatnonzero(free)].tocsr()
+    q.sum_duplicates()
+    return q.indptr.astype(np.int32), q.indices.astype(np.int32), q.data.astype(float)
 
 
 def _fabric_struct(K, fab: FabricModel):
