@@ -108,22 +108,27 @@ def sim_steps_per_second(dt: float = 5e-4) -> float:
     return 1.0 / dt
 
 
-def travelling_wave(geometry, t: float, *, amplitude: float = 0.01, wavelength: float = 0.2,
-                    heading: float = 0.0, period: float = 1.0, ramp: float = 0.2):
-    """Tip targets ``(n_tips, 3)`` m at time ``t`` s: a vertical travelling wave.
+def travelling_wave(geometry, t: float, *, amplitude: float = 0.01, wavelength: float = 0.1,
+                    heading: float = 0.0, frequency: float = 1.0, ramp: float = 0.2):
+    """Tip targets ``(n_tips, 3)`` m at time ``t`` s: the standard-scene travelling wave.
 
-    ``z_i = z_neutral + a(t) A sin(k . p_i - 2 pi t / period)``, wave vector ``k`` of
-    ``wavelength`` m along ``heading`` rad (array frame; checked against the lattice's
-    aliasing limit by ``control.fields.check_wave_vector``), amplitude ``A`` m ramped in
-    linearly over ``ramp`` s from the neutral pose.
+    The same wave as ``waves sim`` (``membrane_sim.cli.travelling_wave``, its defaults):
+    every tip runs a circle of radius ``A`` in the vertical plane containing the heading
+    ``h``, ``tip_k = neutral_k + s(t) A [cos(phi_k) h + sin(phi_k) z]``,
+    ``phi_k = 2 pi (u_k / wavelength - frequency t)``, ``u_k = p_k . h``; amplitude m,
+    wavelength m (checked against the lattice's aliasing limit by
+    ``control.fields.check_wave_vector``), heading rad from +x, frequency Hz. ``s(t)``
+    ramps the amplitude in linearly over ``ramp`` s from the neutral pose.
     """
     import numpy as np
 
     from control.fields import check_wave_vector, wave_vector
 
-    k = check_wave_vector(wave_vector(heading, wavelength), geometry)
+    check_wave_vector(wave_vector(heading, wavelength), geometry)
+    h = np.array([math.cos(heading), math.sin(heading)])
+    phi = 2.0 * np.pi * (geometry.lattice_xy @ h / wavelength - frequency * t)
     scale = 1.0 if ramp <= 0 else min(1.0, t / ramp)
-    phase = geometry.lattice_xy @ k - 2.0 * np.pi * t / period
-    tips = geometry.neutral_tips.copy()
-    tips[:, 2] += scale * amplitude * np.sin(phase)
-    return tips
+    disp = np.zeros((geometry.n_tips, 3))
+    disp[:, :2] = (scale * amplitude * np.cos(phi))[:, None] * h
+    disp[:, 2] = scale * amplitude * np.sin(phi)
+    return geometry.neutral_tips + disp

@@ -1,9 +1,12 @@
 """Simulator throughput: our Warp solver against MuJoCo flex, same scene, same run, one core.
 
 Standard scene (issue 3): the paper's array from ``assets/array.toml``, d/2 membrane mesh,
-one 50 mm box of 50 g resting near the centre, a vertical travelling wave of 10 mm
-amplitude (wavelength 0.2 m along +x, 1 Hz, ramped in over 0.2 s), tip targets updated
-every ``--control-dt`` s (0.2 s = the paper's 5 Hz policy rate). Both simulators run from
+one 50 mm box of 50 g resting near the centre, a travelling wave of 10 mm amplitude
+(``waves sim``'s: tips circle in the x-z plane, wavelength 0.1 m along +x, 1 Hz, ramped
+in over 0.2 s), tip targets updated every ``--control-dt`` s (10 ms, ``waves sim``'s control
+period; 0.2 s is the paper's 5 Hz policy rate) after the span projection
+(``control.projection.SpanProjection``, computed outside the timed loop, identical for both
+sides). Both simulators run from
 rest after a short untimed warm-up (which also JIT-compiles Warp's kernels); their timed
 control steps are interleaved (ours, MuJoCo, ours, ...) so that load changes on a shared
 machine hit both sides alike.
@@ -146,8 +149,12 @@ def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, w
     n_ctrl_warm = max(1, int(round(warmup / control_dt)))
     n_ctrl = max(1, int(round(sim_seconds / control_dt)))
 
+    from control.projection import SpanProjection
+
+    projection = SpanProjection(geometry)
+
     def targets_at(t):
-        one = _common.travelling_wave(geometry, t)
+        one = projection(_common.travelling_wave(geometry, t)).tips
         return np.broadcast_to(one, (n_envs,) + one.shape).copy()
 
     def guarded(kind, fn):
@@ -208,8 +215,9 @@ def main() -> None:
                          "above 8 envs run 8/n_envs of it")
     ap.add_argument("--envs", type=int, nargs="+", default=None,
                     help="batch sizes to time (count); default 1 8 64")
-    ap.add_argument("--control-dt", type=float, default=0.2,
-                    help="time between tip-target updates (s); 0.2 = the paper's 5 Hz")
+    ap.add_argument("--control-dt", type=float, default=0.01,
+                    help="time between tip-target updates (s); default 0.01 (waves sim's "
+                         "control period); 0.2 = the paper's 5 Hz policy rate")
     ap.add_argument("--warmup", type=float, default=0.4,
                     help="untimed simulated time before timing (s)")
     ap.add_argument("--core", type=int, default=None,
@@ -229,7 +237,7 @@ def main() -> None:
     geometry = ArrayGeometry.default()
     print(f"scene: {geometry.n_cols} x {geometry.n_rows} tips, "
           f"pitch {geometry.pitch * 1e3:.2f} mm, "
-          f"d/2 mesh, box 50 mm / 50 g, wave 10 mm amplitude, 0.2 m wavelength, 1 Hz, "
+          f"d/2 mesh, box 50 mm / 50 g, wave 10 mm amplitude, 0.1 m wavelength, 1 Hz, "
           f"targets every {args.control_dt * 1e3:.0f} ms; figures per 0.5 ms simulated")
 
     kinds = [k for k in ("ours", "mujoco")
