@@ -265,9 +265,8 @@ class CellPrimitives:
     Span admissibility. Paper Table II commands spans beyond eta * s_max (66.25 mm): P0
     spreads its shared edge to 73.3 mm, P1 reaches 68.3 mm, P2 opens the pivot's edges to
     81.8 mm (more than the fabric's 70 % strain, s_max = 73.6 mm). Sent as is, the span
-    projection would scale the whole pose by rho = 0.77, 0.94 and 0.60, and P2 loses its
-    descent (in the simulator the cube then stalls in the intermediate cell; the literal
-    table moves it into C_3). With ``admissible=True`` (default) each table is replaced
+    projection would scale the whole pose by rho = 0.77, 0.94 and 0.60 (P2 then loses
+    most of its descent). With ``admissible=True`` (default) each table is replaced
     once by its nearest admissible pose (least squares over the offsets, SLSQP, every span
     it touches <= ``span_limit``), solved on an interior placement and applied by
     symmetry; it keeps the heights and the far rows, and shrinks the in-plane spread

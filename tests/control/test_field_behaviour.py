@@ -133,9 +133,9 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "P2 (deflect) reaches its target in about a third of trials in this simulator: the "
-    "cube is ejected into the intermediate cell and either stops there (its slope, ~0.2, is "
-    "below the friction coefficient 0.4) or carries straight on; quasi-static execution "
-    "(ramped pose) stalls every time. See the fields report."))
+    "P2 (deflect) rarely reaches its target in this simulator (benchmarks/"
+    "bench_cell_primitives.py: 1 of 60 transfers of a 15 mm cube at d/2): the cube reaches "
+    "the intermediate cell's edge and stops on its ~0.2 slope (below the friction "
+    "coefficient 0.4), or is flung straight on across the far edge. P0 and P1: 60/60."))
 def test_cell_primitive_deflect_moves_cube_into_target_cell(cell_transfers):
     assert cell_transfers["P2"] > 0.5, cell_transfers
