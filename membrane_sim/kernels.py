@@ -256,9 +256,19 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
         pb = pb + ub * fibre_tension(lb - 1.0, fab.weft_e0, fab.weft_k3)
         fab_ = wp.dot(fa, fb)
         gam = fab_ / (la * lb)
-        lmax = principal_stretch(la, lb, fab_)
+        # eps_1 >= max fibre strain: a taut fibre past the gate strain means gate = 1
+        # (no principal stretch needed, the common taut case).
+        lmax = wp.max(la, lb)
         u = (lmax - 1.0) / fab.gate_strain
-        if u > 0.0:
+        dc = la * la - lb * lb
+        sq = float(0.0)
+        if u < 1.0:
+            sq = wp.sqrt(dc * dc + 4.0 * fab_ * fab_)
+            lmax = wp.sqrt(0.5 * (la * la + lb * lb + sq))
+            u = (lmax - 1.0) / fab.gate_strain
+        # |gamma| < 1e-6 carries a negligible shear stress; skipping it also keeps the
+        # arithmetic out of float32 subnormals (very slow on CPUs) near the rest state.
+        if u > 0.0 and wp.abs(gam) > 1.0e-6:
             gate = smooth_gate(u)
             g2s = gam * gam
             tau = fab.shear_g0 * gam + fab.shear_g3 * gam * g2s
@@ -266,11 +276,16 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
             pb = pb + (ua - ub * gam) * (gate * tau / lb)
             slope = smooth_gate_slope(u) / fab.gate_strain
             if slope > 0.0:
+                # d eps_1 / d(fa, fb) from lambda_max = (tr + sq) / 2 of C in the (a, b)
+                # basis: d lambda/d fa = fa + (dc fa + 2 fab fb) / sq (fb likewise).
                 psi = 0.5 * fab.shear_g0 * g2s + 0.25 * fab.shear_g3 * g2s * g2s
-                n = principal_direction(la, lb, fab_, lmax * lmax)
-                wdir = (fa * n[0] + fb * n[1]) * (psi * slope / lmax)
-                pa = pa + wdir * n[0]
-                pb = pb + wdir * n[1]
+                coef = psi * slope / (2.0 * lmax)
+                if sq > 1.0e-9:
+                    pa = pa + (fa + (fa * dc + fb * (2.0 * fab_)) / sq) * coef
+                    pb = pb + (fb + (fb * (-dc) + fa * (2.0 * fab_)) / sq) * coef
+                else:
+                    pa = pa + fa * coef
+                    pb = pb + fb * coef
         g1 = -(pa * ca[0] + pb * cb[0]) * area
         g2 = -(pa * ca[1] + pb * cb[1]) * area
     else:
