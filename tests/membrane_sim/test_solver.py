@@ -180,3 +180,22 @@ def test_object_leaving_the_array_is_lost(geometry):
     st = sim.state()
     assert st.lost[0, 0]
     assert sim.read_objects().lost[0, 0]
+
+
+def test_cuda_kernels_compile(tmp_path):
+    """No GPU here: compile the CUDA side (PTX, sm_90) with NVRTC so the parallel path's
+    code generation is checked; its numerics are checked on the CPU by
+    test_parallel_kernels_match_fused_kernel."""
+    import warp as wp
+
+    import membrane_sim.kernels as K
+
+    wp.init()
+    try:
+        paths = wp.compile_aot_module(K, arch=90, module_dir=str(tmp_path), use_ptx=True)
+    except Exception as exc:  # pragma: no cover - NVRTC missing from this Warp build
+        if "nvrtc" in str(exc).lower() or "cuda" in str(exc).lower():
+            pytest.skip(f"CUDA compilation unavailable: {exc}")
+        raise
+    assert paths and all(p.stat().st_size > 10000 for p in paths)
+    assert "contacts_parallel" in paths[0].read_text()
