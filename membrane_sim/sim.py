@@ -630,15 +630,20 @@ class MembraneArraySim(Array):
         self._state.v.assign(np.broadcast_to(v, (self.n_envs, self.mesh.n_nodes, 3)).copy())
 
     # --- control.array.Array ------------------------------------------------------------
-    def _project(self, tips: np.ndarray) -> np.ndarray:
-        """Span projection (control.projection) then workspace clamp; returns rho."""
-        try:
-            from control.projection import SpanProjection
-        except ImportError:  # NOTE: fallback until control.projection exists
-            SpanProjection = None
+    def _project(self, tips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Span projection (``control.projection.SpanProjection``: workspace clamp, then
+        the rho scaling of paper section 7) and a final workspace clamp; returns
+        (safe tips, rho)."""
+        if not hasattr(self, "_span_projection"):
+            try:
+                from control.projection import SpanProjection
+            except ImportError:  # control.projection absent: workspace clamp only
+                self._span_projection = None
+            else:
+                self._span_projection = SpanProjection(self.geometry)
         rho = np.ones(self.n_envs)
-        if SpanProjection is not None:
-            res = SpanProjection(self.geometry)(tips)
+        if self._span_projection is not None:
+            res = self._span_projection(tips)
             tips, rho = np.asarray(res.tips, dtype=float), np.asarray(res.rho, dtype=float)
         local = self.geometry.to_delta_frame(tips)
         projected, _ = self.geometry.kinematics.project(local)

@@ -199,3 +199,14 @@ def test_cuda_kernels_compile(tmp_path):
         raise
     assert paths and all(p.stat().st_size > 10000 for p in paths)
     assert "contacts_parallel" in paths[0].read_text()
+
+
+def test_command_applies_the_span_projection(geometry):
+    sim = MembraneArraySim(geometry)
+    targets = sim.neutral_targets()
+    ring = geometry.neighbours(int(geometry.index(3, 3)))
+    targets[0, ring, 2] += 0.04  # 40 mm step between neighbours: spans far beyond the limit
+    rho = sim.command(targets)
+    assert rho[0] < 1.0
+    spans = geometry.spans(sim._targets_np)
+    assert spans.max() <= geometry.config.span_limit + 1e-6
