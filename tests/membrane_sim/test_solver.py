@@ -204,8 +204,9 @@ def test_cuda_kernels_compile(tmp_path):
 def test_command_applies_the_span_projection(geometry):
     sim = MembraneArraySim(geometry)
     targets = sim.neutral_targets()
-    ring = geometry.neighbours(int(geometry.index(3, 3)))
-    targets[0, ring, 2] += 0.04  # 40 mm step between neighbours: spans far beyond the limit
+    centre = int(geometry.index(3, 3))
+    targets[0, geometry.neighbours(centre), 2] -= 0.03
+    targets[0, centre, 2] += 0.03  # 60 mm step to every neighbour: spans ~74 mm > 66.25 mm
     rho = sim.command(targets)
     assert rho[0] < 1.0
     spans = geometry.spans(sim._targets_np)
