@@ -104,3 +104,21 @@ def test_disc_on_tilted_plane_accelerates_at_coulomb_rate():
     accel = -2.0 * np.polyfit(t[window], y[window], 2)[0]
     expected = 9.81 * (np.sin(theta) - mu * np.cos(theta))
     assert accel == pytest.approx(expected, rel=0.05)
+
+
+def test_objects_touch_each_other(geometry):
+    """A 30 mm box dropped on a 40 mm box comes to rest on it (object-object contact)."""
+    lower = RigidObject.box(0.04, mass_kg=0.02)
+    upper = RigidObject.box(0.03, mass_kg=0.01)
+    sim = MembraneArraySim(geometry, objects=[lower, upper])
+    poses = sim.default_object_poses()
+    poses[1, :3] = poses[0, :3] + [0.0, 0.0, 0.042]
+    sim.reset(object_poses=poses)
+    sim.step(geometry.neutral_tips[None], 1.0)
+    st = sim.state()
+    assert not st.lost.any()
+    gap = st.object_pos[0, 1, 2] - st.object_pos[0, 0, 2]
+    # Centres 35 mm apart when touching; the sampled faces may interlock by ~1-2 mm.
+    assert 0.032 < gap < 0.0365, f"centre separation {gap * 1e3:.2f} mm"
+    assert np.linalg.norm(st.object_pos[0, 1, :2] - st.object_pos[0, 0, :2]) < 0.01
+    assert np.linalg.norm(st.object_vel[0], axis=1).max() < 0.01
