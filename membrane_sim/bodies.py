@@ -7,8 +7,10 @@ radius, so the union of the sample spheres reproduces the shape's outer surface 
 rounded by ``sample_radius``). Sample spacing is ``clamp(S_e / 5, 2 mm, 8 mm)`` with
 ``S_e`` the bounding-box edge, fine enough for the smallest (15 mm) objects and for the
 membrane's features (21.65 mm triangles, 6-9 mm domes); ``sample_radius`` = 0.6 x the
-spacing so neighbouring spheres overlap and nothing pokes through between them. A
-sphere is one sample of its own radius (exact).
+spacing so neighbouring spheres overlap. Against a flat or gently curved surface (the
+fabric) the union of spheres acts as the true face; a convex feature (a 9 mm dome cap,
+another object's samples) can settle up to ~0.15 x spacing (about 1.2 mm at 8 mm) into
+the ripple between samples. A sphere is one sample of its own radius (exact).
 
 Units: m, kg, kg m^2. Inertia is about the centre of mass, body frame.
 """
