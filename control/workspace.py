@@ -210,7 +210,8 @@ def span_statistics(workspace: VoxelWorkspace, pitch: float, *, eps_max: float =
     dz_grid = float(np.abs(axes[2][column0]).max()) if np.any(column0) else 0.0
     dz_any = np.any(ok, axis=(0, 1))
     dz_lateral = float(np.abs(axes[2][dz_any]).max()) if np.any(dz_any) else 0.0
-    dz_exact = pitch * float(np.sqrt((1.0 + eps_max) ** 2 - 1.0))
+    # Closed form for tips at their lattice positions (0 when eps_max < 0: no pair fits).
+    dz_exact = pitch * float(np.sqrt(max((1.0 + eps_max) ** 2 - 1.0, 0.0)))
     return SpanStatistics(
         n_voxels=n, pose_pairs=total, eps_max=eps_max, admissible_fraction=admissible,
         curve_eps=curve_eps, curve_fraction=curve_fraction, band_edges=edges,
