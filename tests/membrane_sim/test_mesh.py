@@ -43,3 +43,19 @@ def test_rejects_bad_divisor(geometry):
     for bad in (0, 1, 3, 2.5):
         with pytest.raises(ValueError, match="divisor"):
             MembraneMesh.build(geometry, bad)
+
+
+def test_bending_rows_equal_the_edge_stencils(geometry):
+    from membrane_sim.sim import _bending_rows
+
+    mesh = MembraneMesh.build(geometry, 2)
+    free = ~mesh.is_lock_node
+    x = mesh.rest_positions + np.random.default_rng(0).normal(0, 0.002, mesh.rest_positions.shape)
+    nodes, w, c = mesh.bending_stencils
+    s = np.einsum("ek,ekd->ed", w, x[nodes])  # (n_e, 3)
+    stencil = np.zeros_like(x)
+    np.add.at(stencil, nodes.reshape(-1), (-(c[:, None] * w)[:, :, None] * s[:, None, :])
+              .reshape(-1, 3))
+    row, col, val = _bending_rows(mesh, free)
+    csr = np.stack([-np.add.reduceat(val * x[col, d], row[:-1]) for d in range(3)], axis=1)
+    np.testing.assert_allclose(csr, stencil[free], rtol=1e-9, atol=1e-12)
