@@ -134,7 +134,7 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
 
 @pytest.mark.xfail(strict=True, reason=(
     "P2 (deflect) rarely reaches its target in this simulator (benchmarks/"
-    "bench_cell_primitives.py: 1 of 60 transfers of a 15 mm cube at d/2): the cube reaches "
+    "bench_cell_primitives.py: 0 to 1 of 60 transfers of a 15 mm cube at d/2): the cube reaches "
     "the intermediate cell's edge and stops on its ~0.2 slope (below the friction "
     "coefficient 0.4), or is flung straight on across the far edge. P0 and P1: 60/60."))
 def test_cell_primitive_deflect_moves_cube_into_target_cell(cell_transfers):
