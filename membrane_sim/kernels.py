@@ -58,7 +58,7 @@ wp.set_module_options({"enable_backward": False})
 
 GRID = 16            # contact grid cells per side, per object
 GRID_SLOTS = 64      # triangles per grid cell
-MAX_NEAR_TIPS = 32
+TIP_SLOTS = 4        # dome caps per grid cell
 
 
 @wp.struct
@@ -163,8 +163,8 @@ class State:
     grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
     tri_lo: wp.array2d(dtype=wp.vec3)       # (E, n_tri) AABB of candidate triangles at the
     tri_hi: wp.array2d(dtype=wp.vec3)       # last rebuild, grown by the margin, m
-    near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, MAX_NEAR_TIPS)
-    near_tip_count: wp.array2d(dtype=wp.int32)
+    near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*TIP_SLOTS) domes per cell
+    near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
     substep: wp.array(dtype=wp.int32)      # (E,) substeps done since reset
 
@@ -514,17 +514,17 @@ def apply_membrane_reaction(e: int, t: int, bc: wp.vec3, force: wp.vec3, c: floa
 
 
 @wp.func
-def dome_contacts(e: int, o: int, pw: wp.vec3, vp: wp.vec3, rad: float, kc: float, cc: float,
-                  tips: wp.array2d(dtype=wp.vec3), tip_vel: wp.array2d(dtype=wp.vec3),
-                  near_tip: wp.array3d(dtype=wp.int32), near_tip_count: wp.array2d(dtype=wp.int32),
+def dome_contacts(e: int, o: int, cell: int, pw: wp.vec3, vp: wp.vec3, rad: float, kc: float,
+                  cc: float, tips: wp.array2d(dtype=wp.vec3), tip_vel: wp.array2d(dtype=wp.vec3),
+                  near_tip: wp.array3d(dtype=wp.int32), near_tip_count: wp.array3d(dtype=wp.int32),
                   p: Params):
-    """Sum of the dome-cap contact forces on one sample: (force N, damping matrix N s/m,
-    scalar damping N s/m)."""
+    """Sum of the dome-cap contact forces on one sample (domes binned in its grid cell):
+    (force N, damping matrix N s/m, scalar damping N s/m)."""
     force = wp.vec3(0.0)
     dmat = wp.mat33(0.0)
     dsum = float(0.0)
-    for k in range(near_tip_count[e, o]):
-        t = near_tip[e, o, k]
+    for k in range(near_tip_count[e, o, cell]):
+        t = near_tip[e, o, cell * TIP_SLOTS + k]
         tip = tips[e, t]
         centre = tip + wp.vec3(0.0, 0.0, p.dome_height - p.dome_radius)
         diff = pw - centre
@@ -538,6 +538,15 @@ def dome_contacts(e: int, o: int, pw: wp.vec3, vp: wp.vec3, rad: float, kc: floa
                 dmat = dmat + contact_damping_matrix(nvec, cc, cf)
                 dsum = dsum + cc + cf
     return force, dmat, dsum
+
+
+@wp.func
+def grid_cell(e: int, o: int, pw: wp.vec3, grid_origin: wp.array2d(dtype=wp.vec3)):
+    """Index of the contact-grid cell of object o holding the point pw."""
+    g = grid_origin[e, o]
+    ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
+    iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
+    return iy * GRID + ix
 
 
 @wp.func
@@ -610,8 +619,9 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
             force = force + fm
             dmat = dmat + contact_damping_matrix(nrm, cc, cf)
             dsum = dsum + cc + cf
-    if p.dome_height > 0.0 and state.near_tip_count[e, o] > 0:
-        fd, dd, ds = dome_contacts(e, o, pw, vp, rad, kc, cc, state.tips, state.tip_vel,
+    cell = grid_cell(e, o, pw, state.grid_origin)
+    if p.dome_height > 0.0 and state.near_tip_count[e, o, cell] > 0:
+        fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips, state.tip_vel,
                                    state.near_tip, state.near_tip_count, p)
         force = force + fd
         dmat = dmat + dd
@@ -627,7 +637,6 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     object's bounding square + margin) and list the dome caps near it."""
     if state.lost[e, o] != 0:
         state.near_zmax[e, o] = -1.0e9
-        state.near_tip_count[e, o] = 0
         return
     c = state.obj_pos[e, o]
     half = model.obj_bound_radius[o] + p.broadphase_margin + p.skin
@@ -638,6 +647,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     for k in range(GRID * GRID):
         state.grid_count[e, o, k] = 0
         state.grid_zmax[e, o, k] = -1.0e9
+        state.near_tip_count[e, o, k] = 0
     grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
     zmax_all = float(-1.0e9)
     cull = half + grow + p.max_drift
@@ -675,19 +685,30 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 else:
                     state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
                 state.grid_zmax[e, o, cell] = wp.max(state.grid_zmax[e, o, cell], hi_z)
-    ntip = int(0)
     dome_base = wp.sqrt(wp.max(2.0 * p.dome_radius * p.dome_height
                                - p.dome_height * p.dome_height, 0.0))
     if p.dome_height > 0.0:
+        reach_d = dome_base + grow
         for t in range(state.tips.shape[1]):
-            dxy = state.tips[e, t] - c
-            if wp.sqrt(dxy[0] * dxy[0] + dxy[1] * dxy[1]) < half + dome_base:
-                if ntip < MAX_NEAR_TIPS:
-                    state.near_tip[e, o, ntip] = t
-                    ntip += 1
-                    zmax_all = wp.max(zmax_all, state.tips[e, t][2] + p.dome_height
-                                      + p.broadphase_margin)
-    state.near_tip_count[e, o] = ntip
+            tip = state.tips[e, t]
+            if tip[0] + reach_d < x0 or tip[0] - reach_d > x0 + 2.0 * half:
+                continue
+            if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
+                continue
+            zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + p.broadphase_margin)
+            ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) / cs)), 0, GRID - 1)
+            ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) / cs)), 0, GRID - 1)
+            iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) / cs)), 0, GRID - 1)
+            iy1 = wp.clamp(int(wp.floor((tip[1] + reach_d - y0) / cs)), 0, GRID - 1)
+            for iy in range(iy0, iy1 + 1):
+                for ix in range(ix0, ix1 + 1):
+                    cell = iy * GRID + ix
+                    n = state.near_tip_count[e, o, cell]
+                    if n < TIP_SLOTS:
+                        state.near_tip[e, o, cell * TIP_SLOTS + n] = t
+                        state.near_tip_count[e, o, cell] = n + 1
+                    else:
+                        state.grid_overflow[e] = state.grid_overflow[e] + 1
     # Highest membrane or dome point near the object (+ margin): samples above skip.
     state.near_zmax[e, o] = zmax_all
 
@@ -793,7 +814,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                 cc = model.obj_contact_c[o]
                 reach = rad + p.skin
                 zcut = state.near_zmax[e, o] + reach
-                has_domes = p.dome_height > 0.0 and state.near_tip_count[e, o] > 0
+                has_domes = p.dome_height > 0.0
                 for j in range(start, start + model.obj_sample_count[o]):
                     # Same physics as sample_contacts, inlined (no struct copies per call).
                     r = wp.quat_rotate(rot, model.samples[j])
@@ -823,12 +844,14 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                         dmat = dmat + contact_damping_matrix(nrm, cc, cf)
                         dang = dang + (cc + cf) * wp.dot(r, r)
                     if has_domes:
-                        fd, dd, ds = dome_contacts(e, o, pw, vp, rad, kc, cc, state.tips,
-                                                   state.tip_vel, state.near_tip,
-                                                   state.near_tip_count, p)
-                        fj = fj + fd
-                        dmat = dmat + dd
-                        dang = dang + ds * wp.dot(r, r)
+                        cell = grid_cell(e, o, pw, state.grid_origin)
+                        if state.near_tip_count[e, o, cell] > 0:
+                            fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips,
+                                                       state.tip_vel, state.near_tip,
+                                                       state.near_tip_count, p)
+                            fj = fj + fd
+                            dmat = dmat + dd
+                            dang = dang + ds * wp.dot(r, r)
                     force = force + fj
                     torque = torque + wp.cross(r, fj)
                 wp.atomic_add(state.obj_force, e, o, force)

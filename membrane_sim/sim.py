@@ -337,8 +337,8 @@ class MembraneArraySim(Array):
         s.tri_lo = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
         s.tri_hi = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
         s.near_zmax = wp.zeros((E, n_o), dtype=float, device=dev)
-        s.near_tip = wp.zeros((E, n_o, K.MAX_NEAR_TIPS), dtype=wp.int32, device=dev)
-        s.near_tip_count = wp.zeros((E, n_o), dtype=wp.int32, device=dev)
+        s.near_tip = wp.zeros((E, n_o, G2 * K.TIP_SLOTS), dtype=wp.int32, device=dev)
+        s.near_tip_count = wp.zeros((E, n_o, G2), dtype=wp.int32, device=dev)
         s.status = wp.zeros(E, dtype=wp.int32, device=dev)
         s.substep = wp.zeros(E, dtype=wp.int32, device=dev)
         self._state = s
