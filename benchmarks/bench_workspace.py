@@ -73,10 +73,14 @@ def main() -> None:
     print(f"Monte Carlo {samples:.1e} samples: {mc_s:.3f} s (budget 10 s: {mc_s / 10.0:.2f} of "
           f"it), admissible {100 * mc.admissible_fraction:.3f} +/- "
           f"{100 * mc.standard_error:.3f} %, p^12 = {100 * mc.independent_prediction:.3f} %")
-    print("RESULT " + json.dumps({"autocorr_s": round(autocorr_s, 4), "mc_1e6_s": round(mc_s, 4),
-                                  "autocorr_speedup_vs_direct": round(direct_full_s / autocorr_s, 1),
-                                  "autocorr_budget_ratio": round(autocorr_s / 5.0, 3),
-                                  "mc_budget_ratio": round(mc_s / 10.0, 3)}))
+    result = {
+        "autocorr_s": round(autocorr_s, 4),
+        "mc_1e6_s": round(mc_s, 4),
+        "autocorr_speedup_vs_direct": round(direct_full_s / autocorr_s, 1),
+        "autocorr_budget_ratio": round(autocorr_s / 5.0, 3),
+        "mc_budget_ratio": round(mc_s / 10.0, 3),
+    }
+    print("RESULT " + json.dumps(result))
 
 
 if __name__ == "__main__":
