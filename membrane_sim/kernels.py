@@ -109,6 +109,9 @@ class Model:
     tri_cb: wp.array(dtype=wp.vec2)          # Dm^-1 b, 1/m
     tri_area: wp.array(dtype=float)          # m^2
     active_tri: wp.array(dtype=wp.int32)     # non-lock triangles
+    act_idx: wp.array(dtype=wp.vec3i)        # their nodes (packed, in active order)
+    act_coef: wp.array(dtype=wp.vec4)        # their (ca, cb), 1/m
+    act_area: wp.array(dtype=float)          # their reference areas, m^2
     node_mass: wp.array(dtype=float)         # kg
     node_damp: wp.array(dtype=float)         # static diagonal damping (drag + strain rate), N s/m
     node_drag: wp.array(dtype=float)         # c_air * area, N s/m
@@ -231,11 +234,12 @@ def principal_direction(la: float, lb: float, fab: float, lmax2: float):
 
 @wp.func
 def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3,
-                           v2: wp.vec3, ca: wp.vec2, cb: wp.vec2, dm: wp.mat22, area: float,
-                           fab: Fabric):
+                           v2: wp.vec3, ca: wp.vec2, cb: wp.vec2, area: float, fab: Fabric):
     """Forces (N) on nodes 1 and 2 of a triangle; node 0 gets minus their sum.
 
-    ``-d(A0 W)/dx`` of the fabric energy plus the fibre strain-rate damping."""
+    ``-d(A0 W)/dx`` of the fabric energy plus the fibre strain-rate damping. ``ca, cb =
+    Dm^-1 a, Dm^-1 b`` (1/m); for the isotropic kind a, b are the x, y axes, so they are
+    the columns of ``Dm^-1``."""
     e1 = x1 - x0
     e2 = x2 - x0
     w1 = v1 - v0
@@ -289,8 +293,9 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
         g1 = -(pa * ca[0] + pb * cb[0]) * area
         g2 = -(pa * ca[1] + pb * cb[1]) * area
     else:
-        f0 = e1 * dm[0, 0] + e2 * dm[1, 0]
-        f1 = e1 * dm[0, 1] + e2 * dm[1, 1]
+        dm = wp.mat22(ca[0], cb[0], ca[1], cb[1])
+        f0 = fa
+        f1 = fb
         E00 = 0.5 * (wp.dot(f0, f0) - 1.0)
         E11 = 0.5 * (wp.dot(f1, f1) - 1.0)
         E01 = 0.5 * wp.dot(f0, f1)
@@ -307,8 +312,8 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
 
 @wp.func
 def fabric_triangle_energy(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, ca: wp.vec2, cb: wp.vec2,
-                           dm: wp.mat22, area: float, fab: Fabric):
-    """A0 W(F) in J."""
+                           area: float, fab: Fabric):
+    """A0 W(F) in J (``ca, cb`` as in ``fabric_triangle_forces``)."""
     e1 = x1 - x0
     e2 = x2 - x0
     if fab.kind == 0:
@@ -323,8 +328,8 @@ def fabric_triangle_energy(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, ca: wp.vec2, c
         psi = 0.5 * fab.shear_g0 * g2 + 0.25 * fab.shear_g3 * g2 * g2
         return area * (fibre_energy(la - 1.0, fab.warp_e0, fab.warp_k3)
                        + fibre_energy(lb - 1.0, fab.weft_e0, fab.weft_k3) + gate * psi)
-    f0 = e1 * dm[0, 0] + e2 * dm[1, 0]
-    f1 = e1 * dm[0, 1] + e2 * dm[1, 1]
+    f0 = e1 * ca[0] + e2 * ca[1]
+    f1 = e1 * cb[0] + e2 * cb[1]
     E00 = 0.5 * (wp.dot(f0, f0) - 1.0)
     E11 = 0.5 * (wp.dot(f1, f1) - 1.0)
     E01 = 0.5 * wp.dot(f0, f1)
@@ -334,19 +339,19 @@ def fabric_triangle_energy(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, ca: wp.vec2, c
 
 
 @wp.func
-def accumulate_triangle(e: int, t: int, tri: wp.array2d(dtype=wp.int32),
-                        ca: wp.array(dtype=wp.vec2), cb: wp.array(dtype=wp.vec2),
-                        dminv: wp.array(dtype=wp.mat22), area: wp.array(dtype=float),
+def accumulate_triangle(e: int, k: int, idx: wp.array(dtype=wp.vec3i),
+                        coef: wp.array(dtype=wp.vec4), area: wp.array(dtype=float),
                         x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
                         f: wp.array2d(dtype=wp.vec3), fab: Fabric):
-    i0 = tri[t, 0]
-    i1 = tri[t, 1]
-    i2 = tri[t, 2]
-    g1, g2 = fabric_triangle_forces(x[e, i0], x[e, i1], x[e, i2], v[e, i0], v[e, i1], v[e, i2],
-                                    ca[t], cb[t], dminv[t], area[t], fab)
-    wp.atomic_add(f, e, i1, g1)
-    wp.atomic_add(f, e, i2, g2)
-    wp.atomic_sub(f, e, i0, g1 + g2)
+    """Fabric forces of active triangle k (packed static data: nodes, (ca, cb), area)."""
+    ii = idx[k]
+    c = coef[k]
+    g1, g2 = fabric_triangle_forces(x[e, ii[0]], x[e, ii[1]], x[e, ii[2]], v[e, ii[0]],
+                                    v[e, ii[1]], v[e, ii[2]], wp.vec2(c[0], c[1]),
+                                    wp.vec2(c[2], c[3]), area[k], fab)
+    wp.atomic_add(f, e, ii[1], g1)
+    wp.atomic_add(f, e, ii[2], g2)
+    wp.atomic_sub(f, e, ii[0], g1 + g2)
 
 
 @wp.func
@@ -785,8 +790,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
             state.damp[e, n] = model.node_damp[n]
         for k in range(n_active):
-            accumulate_triangle(e, model.active_tri[k], model.tri, model.tri_ca, model.tri_cb,
-                                model.tri_dminv, model.tri_area, state.x, state.v, state.f, fab)
+            accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, state.x,
+                                state.v, state.f, fab)
         if p.bending_stiffness > 0.0:
             for k in range(n_free):
                 state.f[e, model.free_nodes[k]] = (
@@ -907,8 +912,8 @@ def init_forces_parallel(model: Model, state: State, p: Params):
 def triangles_parallel(model: Model, state: State, fab: Fabric):
     e, k = wp.tid()
     if state.status[e] == 0:
-        accumulate_triangle(e, model.active_tri[k], model.tri, model.tri_ca, model.tri_cb,
-                            model.tri_dminv, model.tri_area, state.x, state.v, state.f, fab)
+        accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, state.x,
+                            state.v, state.f, fab)
 
 
 @wp.kernel
@@ -997,7 +1002,7 @@ def total_energy(model: Model, state: State, p: Params, fab: Fabric,
         t = model.active_tri[k]
         el += fabric_triangle_energy(state.x[e, model.tri[t, 0]], state.x[e, model.tri[t, 1]],
                                      state.x[e, model.tri[t, 2]], model.tri_ca[t],
-                                     model.tri_cb[t], model.tri_dminv[t], model.tri_area[t], fab)
+                                     model.tri_cb[t], model.tri_area[t], fab)
     be = float(0.0)
     for k in range(model.bend_nodes.shape[0]):
         bw = model.bend_w[k]
@@ -1022,9 +1027,8 @@ def total_energy(model: Model, state: State, p: Params, fab: Fabric,
 
 
 @wp.kernel
-def membrane_forces_kernel(tri: wp.array2d(dtype=wp.int32), ca: wp.array(dtype=wp.vec2),
-                           cb: wp.array(dtype=wp.vec2), dminv: wp.array(dtype=wp.mat22),
-                           area: wp.array(dtype=float), active: wp.array(dtype=wp.int32),
+def membrane_forces_kernel(idx: wp.array(dtype=wp.vec3i), coef: wp.array(dtype=wp.vec4),
+                           area: wp.array(dtype=float),
                            bend_nodes: wp.array2d(dtype=wp.int32), bend_w: wp.array(dtype=wp.vec4),
                            bend_c: wp.array(dtype=float), bending_stiffness: float,
                            x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
@@ -1032,8 +1036,8 @@ def membrane_forces_kernel(tri: wp.array2d(dtype=wp.int32), ca: wp.array(dtype=w
     """Fabric + bending forces only (no gravity, drag or contact) into ``f`` (zeroed by
     the caller); for quasi-static solves and tests. One thread per environment."""
     e = wp.tid()
-    for k in range(active.shape[0]):
-        accumulate_triangle(e, active[k], tri, ca, cb, dminv, area, x, v, f, fab)
+    for k in range(idx.shape[0]):
+        accumulate_triangle(e, k, idx, coef, area, x, v, f, fab)
     if bending_stiffness > 0.0:
         for k in range(bend_nodes.shape[0]):
             accumulate_bending(e, k, bend_nodes, bend_w, bend_c, x, f, bending_stiffness)

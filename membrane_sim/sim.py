@@ -237,7 +237,11 @@ class MembraneArraySim(Array):
         m.tri_ca = arr(ca.astype(f32), wp.vec2)
         m.tri_cb = arr(cb.astype(f32), wp.vec2)
         m.tri_area = arr(mesh.rest_area.astype(f32), float)
-        m.active_tri = arr(np.flatnonzero(~mesh.lock_triangles).astype(np.int32), wp.int32)
+        active = np.flatnonzero(~mesh.lock_triangles)
+        m.active_tri = arr(active.astype(np.int32), wp.int32)
+        m.act_idx = arr(mesh.triangles[active].astype(np.int32), wp.vec3i)
+        m.act_coef = arr(np.concatenate([ca[active], cb[active]], axis=1).astype(f32), wp.vec4)
+        m.act_area = arr(mesh.rest_area[active].astype(f32), float)
         m.node_mass = arr(self.node_mass.astype(f32), float)
         drag = fab.air_damping * mesh.node_area
         m.node_drag = arr(drag.astype(f32), float)
@@ -765,13 +769,12 @@ def membrane_forces(mesh: MembraneMesh, fabric: FabricModel, positions: np.ndarr
             return wp.array(np.ascontiguousarray(x), dtype=dtype, device=device)
 
         bn, bw, bc = mesh.bending_stencils
+        active = np.flatnonzero(~mesh.lock_triangles)
+        coef = np.concatenate([(dminv @ a)[active], (dminv @ b)[active]], axis=1)
         _FORCE_CACHE[key] = (mesh, fabric.warp_angle, fabric.kind, [
-            arr(mesh.triangles.astype(np.int32), wp.int32),
-            arr((dminv @ a).astype(np.float32), wp.vec2),
-            arr((dminv @ b).astype(np.float32), wp.vec2),
-            arr(dminv.astype(np.float32), wp.mat22),
-            arr(mesh.rest_area.astype(np.float32), float),
-            arr(np.flatnonzero(~mesh.lock_triangles).astype(np.int32), wp.int32),
+            arr(mesh.triangles[active].astype(np.int32), wp.vec3i),
+            arr(coef.astype(np.float32), wp.vec4),
+            arr(mesh.rest_area[active].astype(np.float32), float),
             arr(bn.astype(np.int32).reshape(-1, 4), wp.int32),
             arr(bw.astype(np.float32).reshape(-1, 4), wp.vec4),
             arr(bc.astype(np.float32), float)])
