@@ -42,6 +42,11 @@ Contact (penalty, per object surface sample sphere of radius ``r_s``):
   Normal force ``f_n = max(0, k pen - c v_n)`` (N), Coulomb friction regularised over
   ``v_eps``: ``f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_eps^2)``.
 
+Broadphase: every ``broadphase_every`` physics steps each object bins the membrane
+triangles near it (grown by sample radius + skin + margin) and the dome caps into a
+GRID x GRID grid over its bounding square; a sample then tests only its cell's entries.
+Lock triangles under a dome cap are not candidates (the cap covers the lock patch).
+
 Stability guard: a non-finite or runaway node/object (speed above ``max_speed``) stops
 that environment and records the substep in ``status`` (1-based); ``sim.py`` raises.
 """
@@ -104,7 +109,6 @@ class Params:
 class Model:
     # membrane (static)
     tri: wp.array2d(dtype=wp.int32)          # (n_tri, 3)
-    tri_dminv: wp.array(dtype=wp.mat22)      # (n_tri,) 1/m
     tri_ca: wp.array(dtype=wp.vec2)          # Dm^-1 a, 1/m
     tri_cb: wp.array(dtype=wp.vec2)          # Dm^-1 b, 1/m
     tri_area: wp.array(dtype=float)          # m^2

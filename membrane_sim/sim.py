@@ -233,7 +233,6 @@ class MembraneArraySim(Array):
 
         m = K.Model()
         m.tri = arr(mesh.triangles.astype(np.int32), wp.int32)
-        m.tri_dminv = arr(dminv.astype(f32), wp.mat22)
         m.tri_ca = arr(ca.astype(f32), wp.vec2)
         m.tri_cb = arr(cb.astype(f32), wp.vec2)
         m.tri_area = arr(mesh.rest_area.astype(f32), float)
