@@ -469,7 +469,7 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
     ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
     iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
     cell = iy * GRID + ix
-    if pw[2] - reach > grid_zmax[e, o, cell]:
+    if pw[2] > grid_zmax[e, o, cell]:  # the cell's top already includes reach + margin
         return best_t, best_b, best_n, best_pen
     count = grid_count[e, o, cell]
     for k in range(count):
@@ -612,7 +612,7 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     force = wp.vec3(0.0)
     dmat = wp.mat33(0.0)
     dsum = float(0.0)
-    if pw[2] - reach <= state.near_zmax[e, o]:
+    if pw[2] <= state.near_zmax[e, o]:
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_origin, state.grid_count,
                                                   state.grid_zmax, state.grid_tri, state.tri_lo,
@@ -704,7 +704,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 continue
             if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
                 continue
-            zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + p.broadphase_margin)
+            zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
             ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) / cs)), 0, GRID - 1)
             ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) / cs)), 0, GRID - 1)
             iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) / cs)), 0, GRID - 1)
@@ -822,7 +822,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                 kc = model.obj_contact_k[o]
                 cc = model.obj_contact_c[o]
                 reach = rad + p.skin
-                zcut = state.near_zmax[e, o] + reach
+                zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
                 has_domes = p.dome_height > 0.0
                 for j in range(start, start + model.obj_sample_count[o]):
                     # Same physics as sample_contacts, inlined (no struct copies per call).
