@@ -13,7 +13,8 @@ Time stepping: ``physics_dt`` (0.5 ms = 2 kHz, the paper's rate) is split into
 satisfies the explicit stability bound ``dt_sub <= safety * 2 / omega_max`` for the
 stiffest fabric state, the sheet stretched to the 70 % strain limit everywhere, with
 ``omega_max`` from a power iteration on the simulator's own forces, plus contact
-stiffness; see ``_stability_dt``). ``duration``
+stiffness; see ``_stability_dt``; for the default fabric this gives 2 substeps at d/2,
+4 at d/4 and 9 at d/8, checked stable up to ~80 % local strain). ``duration``
 of a ``step`` must be a whole number of physics steps.
 
 Frames and units: array frame, SI. Object orientation quaternions are ``(w, x, y, z)``
