@@ -125,9 +125,10 @@ def run(args: argparse.Namespace) -> int:
     travel = st.object_pos[:, 0] - start
     simulated = n_cmd * period
     rtf = simulated * sim.n_envs / wall
+    per_step = wall / (simulated / sim.physics_dt) * 1e6
     print(f"  simulated {simulated:.2f} s in {wall:.2f} s wall: real-time factor "
-          f"{rtf:.1f} (x {sim.n_envs} env(s)), {wall / (simulated / sim.physics_dt) * 1e6:.1f} "
-          f"us per {sim.physics_dt * 1e3:.1f} ms step")
+          f"{rtf:.1f} (summed over {sim.n_envs} env(s)), {per_step / sim.n_envs:.1f} us per "
+          f"{sim.physics_dt * 1e3:.1f} ms step per env")
     for e in range(min(sim.n_envs, 4)):
         d = travel[e] * 1e3
         print(f"  env {e}: object travel dx {d[0]:+.1f} mm, dy {d[1]:+.1f} mm "
