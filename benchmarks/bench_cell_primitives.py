@@ -61,12 +61,29 @@ def run_size(geometry, prims, cells, size, *, timeout, poll, device):
     sim = build_scene(geometry, [cube], starts, n_envs=n + n_base, device=device)
     ok, elapsed = hold_until(sim, sim.neutral_targets() + disp, done, timeout=timeout,
                              poll=poll)
+    final = geometry.cell_at(sim.read_objects().position[:n, 0, :2])
+    lost = sim.read_objects().lost[:n, 0]
     ok = ok[:n]
     base_index = {int(c): b for b, c in enumerate(cells)}
     base = np.array([t in visited[base_index[c]] for _, c, _, _, t in trials])
     keys = np.array([k for k, *_ in trials])
-    return {key: (float(ok[keys == key].mean()), float(base[keys == key].mean()),
-                  int(np.sum(keys == key))) for key in ("P0", "P1", "P2")}
+    out = {key: (float(ok[keys == key].mean()), float(base[keys == key].mean()),
+                 int(np.sum(keys == key))) for key in ("P0", "P1", "P2")}
+    # Where the failed P2 transfers ended (held pose, cells of the neutral lattice): still
+    # in C_0, in the intermediate cell (Delta_0, Delta_3, Delta_5) between C_0 and C_3,
+    # or elsewhere (past the corridor edge Delta_3-Delta_5, or lost).
+    cell_of = {frozenset(int(t) for t in tips): c for c, tips in enumerate(geometry.cells)}
+    where = {"source": 0, "intermediate": 0, "elsewhere": 0}
+    for i, (key, c, slot, variant, _target) in enumerate(trials):
+        if key != "P2" or ok[i]:
+            continue
+        tip = dict(zip(prims.specs["P2"].labels, prims.get(key, c, slot, variant).tips,
+                       strict=True))
+        via = cell_of[frozenset(int(tip[k]) for k in ("Delta_0", "Delta_3", "Delta_5"))]
+        kind = ("source" if final[i] == c and not lost[i] else
+                "intermediate" if final[i] == via and not lost[i] else "elsewhere")
+        where[kind] += 1
+    return out, where
 
 
 def main(argv=None) -> int:
@@ -91,21 +108,24 @@ def main(argv=None) -> int:
     cells = np.sort(rng.choice(pool, size=n_cells, replace=False))
     print(f"{n_cells} start cells {cells.tolist()} of {len(pool)} interior; "
           f"12 transfers each; timeout {args.timeout:g} s")
-    results = {}
+    results, failed_where = {}, {}
     for size in args.sizes:
         t0 = time.perf_counter()
-        res = run_size(geometry, prims, cells, size, timeout=args.timeout, poll=args.poll,
-                       device=args.device)
+        res, where = run_size(geometry, prims, cells, size, timeout=args.timeout,
+                              poll=args.poll, device=args.device)
         results[size] = res
+        failed_where[size] = where
         print(f"cube {size * 1e3:.0f} mm ({time.perf_counter() - t0:.1f} s wall):")
         for key, (rate, base, count) in res.items():
             print(f"  {key}: success {rate:.2f} over {count} trials; neutral-pose baseline "
                   f"{base:.2f}; gain {rate - base:+.2f}")
+        print(f"  P2 failures ended in: {failed_where[size]}")
     first = results[args.sizes[0]]
     result = {f"success_{k}": round(first[k][0], 3) for k in ("P0", "P1", "P2")}
     result["trials"] = int(sum(first[k][2] for k in ("P0", "P1", "P2")))
     result["trials_per_primitive"] = {k: first[k][2] for k in ("P0", "P1", "P2")}
     result["baseline_neutral"] = {k: round(first[k][1], 3) for k in ("P0", "P1", "P2")}
+    result["P2_failures_end_in"] = failed_where[args.sizes[0]]
     result["cube_mm"] = round(args.sizes[0] * 1e3, 1)
     result["table"] = "literal" if args.literal else "admissible"
     result["start_cells"] = int(n_cells)
