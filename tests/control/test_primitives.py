@@ -141,6 +141,42 @@ def test_deflect_opens_corridor_radially_from_pivot():
             assert abs(off[0] * radial[1] - off[1] * radial[0]) < 5e-5
 
 
+def test_deflect_target_is_two_cells_round_pivot_and_mirror_reflects():
+    """Independent check of the P2 mapping: C_3 is reached from C_0 by two edge steps
+    round Delta_0 through the intermediate cell (Delta_0, Delta_3, Delta_5), a_hat runs
+    between the centroids (distance d), and the two variants are mirror images in the
+    line from Delta_0 through C_0's centroid (tips reflected, c_hat flipped)."""
+    cell_of = {frozenset(int(t) for t in c): i for i, c in enumerate(CELLS)}
+    d = GEOMETRY.pitch
+    for src, slot, variant in _all_placements("P2"):
+        p = PRIMS.get("P2", src, slot, variant)
+        tip = dict(zip(p.labels, (int(t) for t in p.tips), strict=True))
+        assert tip["Delta_0"] == CELLS[src][slot]  # pivot = vertex `slot` of C_0
+        via = cell_of.get(frozenset((tip["Delta_0"], tip["Delta_3"], tip["Delta_5"])))
+        assert via is not None  # the intermediate cell exists
+        assert len(set(CELLS[via]) & set(CELLS[src])) == 2  # edge-adjacent to C_0
+        assert len(set(CELLS[via]) & set(CELLS[p.target_cell])) == 2  # and to C_3
+        step = GEOMETRY.cell_centroids[p.target_cell] - GEOMETRY.cell_centroids[src]
+        assert np.linalg.norm(step) == pytest.approx(d, rel=1e-9)
+        # Its mirror (the other variant, if it exists) reflects every row's tip.
+        other = PRIMS.targets["P2"][src, slot, 1 - variant]
+        if other < 0:
+            continue
+        q = PRIMS.get("P2", src, slot, 1 - variant)
+        pivot = GEOMETRY.lattice_xy[tip["Delta_0"]]
+        axis = pivot - GEOMETRY.cell_centroids[src]
+        axis /= np.linalg.norm(axis)
+
+        def reflect(x, pivot=pivot, axis=axis):
+            r = x - pivot
+            return pivot + 2 * (r @ axis)[..., None] * axis - r
+
+        np.testing.assert_allclose(reflect(GEOMETRY.lattice_xy[p.tips]),
+                                   GEOMETRY.lattice_xy[q.tips], atol=1e-9)
+        np.testing.assert_allclose(q.c_hat, reflect(pivot + p.c_hat) - pivot, atol=1e-9)
+        np.testing.assert_allclose(q.a_hat, reflect(pivot + p.a_hat) - pivot, atol=1e-9)
+
+
 def test_targets_match_geometry_tables():
     np.testing.assert_array_equal(PRIMS.targets["P0"], GEOMETRY.cell_edge_neighbours)
     np.testing.assert_array_equal(PRIMS.targets["P1"], GEOMETRY.cell_node_neighbours)
