@@ -13,7 +13,13 @@ other cube edges (the paper: reliable up to about 40 mm). All trials of a size r
 environments of one batched simulator. Last line: RESULT {"success_P0", "success_P1", "success_P2",
 "trials", ...} (fractions; trials = transfers of all three primitives at 15 mm).
 
+``--friction`` overrides the simulator's (assumed) Coulomb coefficient for a sensitivity
+run; P2 depends on it (see ``control.primitives``). The P2 failures are also broken down
+by where the cube ended (still in C_0, in the intermediate cell between C_0 and C_3, or
+elsewhere).
+
     python benchmarks/bench_cell_primitives.py [--cells 10] [--timeout 2.5] [--sizes 0.015]
+        [--friction MU] [--literal]
 """
 
 from __future__ import annotations
@@ -34,7 +40,8 @@ def interior_cells(geometry: ArrayGeometry, prims: CellPrimitives) -> np.ndarray
     return np.array([c for c in range(geometry.n_cells) if len(prims.moves(c)) == 12])
 
 
-def run_size(geometry, prims, cells, size, *, timeout, poll, device):
+def run_size(geometry, prims, cells, size, *, timeout, poll, device, friction=None,
+             divisor=2):
     """Success per primitive for a cube of edge ``size`` (m); the baseline holds the
     neutral pose with one env per start cell and counts a transfer when that cube visits
     the trial's target cell."""
@@ -58,7 +65,13 @@ def run_size(geometry, prims, cells, size, *, timeout, poll, device):
         return np.concatenate([(cell[:n] == targets) & alive[:n], np.ones(n_base, bool)])
 
     cube = make_object("cube", size)
-    sim = build_scene(geometry, [cube], starts, n_envs=n + n_base, device=device)
+    config = None
+    if friction is not None:
+        from membrane_sim.sim import SimConfig
+
+        config = SimConfig(friction=friction)
+    sim = build_scene(geometry, [cube], starts, n_envs=n + n_base, device=device,
+                      config=config, divisor=divisor)
     ok, elapsed = hold_until(sim, sim.neutral_targets() + disp, done, timeout=timeout,
                              poll=poll)
     final = geometry.cell_at(sim.read_objects().position[:n, 0, :2])
@@ -95,6 +108,12 @@ def main(argv=None) -> int:
                    help="cube edges to test (m); the first is the RESULT's")
     p.add_argument("--seed", type=int, default=0, help="seed of the cell choice (integer)")
     p.add_argument("--device", default="cpu", help="Warp device (cpu or cuda)")
+    p.add_argument("--friction", type=float, default=None,
+                   help="Coulomb coefficient object-membrane (dimensionless) for a "
+                        "sensitivity run; default: the simulator's SimConfig value (0.4, assumed)")
+    p.add_argument("--divisor", type=int, default=2,
+                   help="membrane mesh: nodes per lattice pitch d (integer; 2 = d/2 = 21.65 mm, "
+                        "the production mesh)")
     p.add_argument("--literal", action="store_true",
                    help="use Table II as printed (projected by rho) instead of the nearest "
                         "span-admissible poses")
@@ -112,7 +131,8 @@ def main(argv=None) -> int:
     for size in args.sizes:
         t0 = time.perf_counter()
         res, where = run_size(geometry, prims, cells, size, timeout=args.timeout,
-                              poll=args.poll, device=args.device)
+                              poll=args.poll, device=args.device, friction=args.friction,
+                              divisor=args.divisor)
         results[size] = res
         failed_where[size] = where
         print(f"cube {size * 1e3:.0f} mm ({time.perf_counter() - t0:.1f} s wall):")
@@ -126,6 +146,9 @@ def main(argv=None) -> int:
     result["trials_per_primitive"] = {k: first[k][2] for k in ("P0", "P1", "P2")}
     result["baseline_neutral"] = {k: round(first[k][1], 3) for k in ("P0", "P1", "P2")}
     result["P2_failures_end_in"] = failed_where[args.sizes[0]]
+    result["mesh_divisor"] = args.divisor
+    if args.friction is not None:
+        result["friction"] = args.friction
     result["cube_mm"] = round(args.sizes[0] * 1e3, 1)
     result["table"] = "literal" if args.literal else "admissible"
     result["start_cells"] = int(n_cells)

@@ -63,6 +63,31 @@ Delta_1..Delta_6 its neighbours, with C_0 and the three target cells around Delt
    while Delta_0 moves 20 mm the other way: the corridor between C_0 and C_3 is opened,
    like P0's spread edge.
 
+P2 in the Warp simulator (``membrane_sim.sim``; measured, see the strict xfail in
+``tests/control/test_field_behaviour.py`` and ``benchmarks/bench_cell_primitives.py``).
+The mapping is checked independently in ``tests/control/test_primitives.py``: Delta_0 is
+vertex k of C_0, C_3 is two edge steps round it through the intermediate cell M =
+(Delta_0, Delta_3, Delta_5), |a| = d between the centroids, c_hat points at Delta_0 and the
+mirror variant is the reflection in the line from Delta_0 through C_0's centroid. On the
+production mesh (d/2 = 21.65 mm) the transfer fails at the simulator's assumed friction
+mu = 0.4 (0/60, every failure ending in M) because of the shape M takes: Delta_0 and
+Delta_3 at -10 mm and Delta_5 at -20 mm make it fall toward Delta_5, the corridor's far
+corner, not toward C_3. Measured on the unloaded surface of the admissible pose, M's
+slope at its centroid is 0.13-0.17, pointing 64-74 deg away from the M -> C_3 direction
+(0.04-0.07 toward C_3), while C_0 -> M falls at ~0.35 on average: the cube leaves C_0 at
+up to ~190 mm/s, runs into M and stops, since no slope along the turn exceeds mu.
+Sensitivity: dome caps off, slower servos (tau = 0.2 s instead of 0.05 s) and a 6 s hold
+change nothing; the literal table (span-projected to rho = 0.60) never leaves C_0;
+mu = 0.3 gives 0/60 and mu = 0.2 14/60 with the rest flung on past C_3 (no friction gives
+a reliable transfer, and the paper gives no coefficient). The mesh changes the failure,
+not the outcome: at d/4 M's slope is 0.19-0.21 (0.11-0.13 toward C_3) and the cube no
+longer stops in M, but it crosses C_3 in under 0.1 s and runs on, ending perched on
+Delta_6's dome cap (the lowest tip of C_3), beside Delta_5 or off the array:
+``bench_cell_primitives.py --divisor 4`` gives 7/60 at its 0.1 s polls (35/60 seen with
+0.05 s polls; d/8 matches d/4 on the test cell, 4/6 each, d/2 0/6).
+Neither the stall nor the pass-through is a mapping or contact bug: Table II's heights
+give the turn no slope above mu and C_3 no basin that holds the cube.
+
 Each row of ``assets/primitives.toml`` stores the neutral position of its delta in the
 primitive frame (units of d, from C_0's centroid); ``CellPrimitives`` maps a row to the
 lattice tip at that position for every source cell and target (the lattice symmetry).

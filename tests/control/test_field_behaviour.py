@@ -133,9 +133,18 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "P2 (deflect) rarely reaches its target in this simulator (benchmarks/"
-    "bench_cell_primitives.py: 0 to 1 of 60 transfers of a 15 mm cube at d/2): the cube reaches "
-    "the intermediate cell's edge and stops on its ~0.2 slope (below the friction "
-    "coefficient 0.4), or is flung straight on across the far edge. P0 and P1: 60/60."))
+    "P2 (deflect) does not reach C_3 on the production d/2 mesh at the assumed friction "
+    "mu = 0.4 (benchmarks/bench_cell_primitives.py: 0/60 transfers of a 15 mm cube, all 60 "
+    "ending in the intermediate cell M = (Delta_0, Delta_3, Delta_5); P0, P1 30/30). "
+    "Measured cause: Table II's heights (Delta_0, Delta_3 -10, Delta_5 -20 mm) make M fall "
+    "toward Delta_5, not round the pivot: its unloaded slope is 0.13-0.17, 64-74 deg off the "
+    "M -> C_3 direction (0.04-0.07 toward C_3), below mu, so the cube arriving from C_0 "
+    "stops in M. The mapping is verified (test_primitives.py); dome caps off, tau 0.2 s, "
+    "6 s holds: no change; mu 0.3: 0/60, mu 0.2: 14/60 (rest flung past C_3). The d/2 mesh "
+    "under-resolves M (d/4 slope 0.19-0.21), but a finer mesh does not fix P2: at d/4 the "
+    "cube no longer stops in M but crosses C_3 in under 0.1 s and runs on to Delta_6's dome "
+    "cap, Delta_5 or off the array (bench --divisor 4: 7/60 at 0.1 s polls; 35/60 at 0.05 s "
+    "polls; d/8 = d/4 = 4/6 on this cell). No slope along the turn exceeds mu and C_3 has no "
+    "basin that captures the cube."))
 def test_cell_primitive_deflect_moves_cube_into_target_cell(cell_transfers):
     assert cell_transfers["P2"] > 0.5, cell_transfers
