@@ -120,15 +120,10 @@ def travelling_wave(geometry, t: float, *, amplitude: float = 0.01, wavelength: 
     ``control.fields.check_wave_vector``), heading rad from +x, frequency Hz. ``s(t)``
     ramps the amplitude in linearly over ``ramp`` s from the neutral pose.
     """
-    import numpy as np
-
     from control.fields import check_wave_vector, wave_vector
+    from membrane_sim.cli import travelling_wave as sim_wave
 
     check_wave_vector(wave_vector(heading, wavelength), geometry)
-    h = np.array([math.cos(heading), math.sin(heading)])
-    phi = 2.0 * np.pi * (geometry.lattice_xy @ h / wavelength - frequency * t)
     scale = 1.0 if ramp <= 0 else min(1.0, t / ramp)
-    disp = np.zeros((geometry.n_tips, 3))
-    disp[:, :2] = (scale * amplitude * np.cos(phi))[:, None] * h
-    disp[:, 2] = scale * amplitude * np.sin(phi)
-    return geometry.neutral_tips + disp
+    return sim_wave(geometry, t, amplitude=scale * amplitude, wavelength=wavelength,
+                    heading=heading, frequency=frequency)
