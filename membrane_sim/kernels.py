@@ -76,6 +76,7 @@ class Fabric:
     shear_g0: float           # N/m
     shear_g3: float           # N/m
     gate_strain: float        # fraction
+    inv_gate_strain: float    # 1 / gate_strain
     lam: float                # N/m (isotropic)
     mu: float                 # N/m (isotropic)
     pretension: float         # N/m (isotropic)
@@ -252,8 +253,12 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
     fb = e1 * cb[0] + e2 * cb[1]
     la = wp.max(wp.length(fa), 1.0e-9)
     lb = wp.max(wp.length(fb), 1.0e-9)
-    ua = fa / la
-    ub = fb / lb
+    # Reciprocals once: Warp divides vectors component by component, and divisions
+    # dominate this routine's cost on the CPU.
+    ila = 1.0 / la
+    ilb = 1.0 / lb
+    ua = fa * ila
+    ub = fb * ilb
     # Strain-rate damping along the two reference axes (both kinds).
     pa = ua * (fab.strain_rate_damping * wp.dot(ua, w1 * ca[0] + w2 * ca[1]))
     pb = ub * (fab.strain_rate_damping * wp.dot(ub, w1 * cb[0] + w2 * cb[1]))
@@ -263,34 +268,36 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
         pa = pa + ua * fibre_tension(la - 1.0, fab.warp_e0, fab.warp_k3)
         pb = pb + ub * fibre_tension(lb - 1.0, fab.weft_e0, fab.weft_k3)
         fab_ = wp.dot(fa, fb)
-        gam = fab_ / (la * lb)
+        gam = fab_ * (ila * ilb)
         # eps_1 >= max fibre strain: a taut fibre past the gate strain means gate = 1
         # (no principal stretch needed, the common taut case).
         lmax = wp.max(la, lb)
-        u = (lmax - 1.0) / fab.gate_strain
+        u = (lmax - 1.0) * fab.inv_gate_strain
         dc = la * la - lb * lb
         sq = float(0.0)
         if u < 1.0:
             sq = wp.sqrt(dc * dc + 4.0 * fab_ * fab_)
             lmax = wp.sqrt(0.5 * (la * la + lb * lb + sq))
-            u = (lmax - 1.0) / fab.gate_strain
+            u = (lmax - 1.0) * fab.inv_gate_strain
         # |gamma| < 1e-6 carries a negligible shear stress; skipping it also keeps the
         # arithmetic out of float32 subnormals (very slow on CPUs) near the rest state.
         if u > 0.0 and wp.abs(gam) > 1.0e-6:
             gate = smooth_gate(u)
             g2s = gam * gam
             tau = fab.shear_g0 * gam + fab.shear_g3 * gam * g2s
-            pa = pa + (ub - ua * gam) * (gate * tau / la)
-            pb = pb + (ua - ub * gam) * (gate * tau / lb)
-            slope = smooth_gate_slope(u) / fab.gate_strain
+            gt = gate * tau
+            pa = pa + (ub - ua * gam) * (gt * ila)
+            pb = pb + (ua - ub * gam) * (gt * ilb)
+            slope = smooth_gate_slope(u) * fab.inv_gate_strain
             if slope > 0.0:
                 # d eps_1 / d(fa, fb) from lambda_max = (tr + sq) / 2 of C in the (a, b)
                 # basis: d lambda/d fa = fa + (dc fa + 2 fab fb) / sq (fb likewise).
                 psi = 0.5 * fab.shear_g0 * g2s + 0.25 * fab.shear_g3 * g2s * g2s
                 coef = psi * slope / (2.0 * lmax)
                 if sq > 1.0e-9:
-                    pa = pa + (fa + (fa * dc + fb * (2.0 * fab_)) / sq) * coef
-                    pb = pb + (fb + (fb * (-dc) + fa * (2.0 * fab_)) / sq) * coef
+                    isq = 1.0 / sq
+                    pa = pa + (fa + (fa * dc + fb * (2.0 * fab_)) * isq) * coef
+                    pb = pb + (fb + (fb * (-dc) + fa * (2.0 * fab_)) * isq) * coef
                 else:
                     pa = pa + fa * coef
                     pb = pb + fb * coef
@@ -482,13 +489,26 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
         a = x[e, tri[t, 0]]
         b = x[e, tri[t, 1]]
         c = x[e, tri[t, 2]]
-        bc = closest_point_barycentric(pw, a, b, c)
-        q = a * bc[0] + b * bc[1] + c * bc[2]
         nrm = wp.cross(b - a, c - a)
         ln = wp.length(nrm)
         if ln < 1.0e-14:
             continue
         nrm = nrm / ln
+        # Exact early outs before the closest point (they only skip triangles whose
+        # penetration below would be 0): the plane distance bounds the distance to the
+        # triangle from below, and a sample deeper than depth_max under the plane is
+        # never pushed; above the plane, the current (ungrown) box grown by the reach.
+        sp = wp.dot(pw - a, nrm)
+        if sp >= reach or sp <= -depth_max:
+            continue
+        if sp >= 0.0:
+            if (pw[0] < wp.min(wp.min(a[0], b[0]), c[0]) - reach
+                    or pw[0] > wp.max(wp.max(a[0], b[0]), c[0]) + reach
+                    or pw[1] < wp.min(wp.min(a[1], b[1]), c[1]) - reach
+                    or pw[1] > wp.max(wp.max(a[1], b[1]), c[1]) + reach):
+                continue
+        bc = closest_point_barycentric(pw, a, b, c)
+        q = a * bc[0] + b * bc[1] + c * bc[2]
         diff = pw - q
         sd = wp.dot(diff, nrm)
         pen = float(0.0)

@@ -711,6 +711,8 @@ def _fabric_struct(K, fab: FabricModel):
     f.weft_e0, f.weft_k3 = fab.weft.initial_modulus, fab.weft.cubic
     f.shear_g0, f.shear_g3 = fab.shear_modulus, fab.shear_cubic
     f.gate_strain = fab.shear_gate_strain
+    # a zero gate strain is a step gate (as a division by zero would give)
+    f.inv_gate_strain = 1.0 / fab.shear_gate_strain if fab.shear_gate_strain > 0 else 1e30
     lam, mu = fab.lame
     f.lam, f.mu, f.pretension = lam, mu, fab.pretension
     f.strain_rate_damping = fab.strain_rate_damping
