@@ -130,6 +130,10 @@ class Model:
     bend_row: wp.array(dtype=wp.int32)       # (n_free + 1,) CSR rows of the bending operator
     bend_col: wp.array(dtype=wp.int32)       # node of each entry
     bend_val: wp.array(dtype=float)          # sum_e c_e K_e K_e^T entries, 1/m^2
+    bend_trow: wp.array(dtype=wp.int32)      # (n_free + 1,) CSR rows of the folded lock columns
+    bend_tcol: wp.array(dtype=wp.int32)      # tip of each entry
+    bend_tval: wp.array(dtype=float)         # summed entries of that tip's lock nodes, 1/m^2
+    bend_const: wp.array(dtype=wp.vec3)      # (n_free,) sum_j Q_kj lock_offset_j, m/m^2
     contact_tri: wp.array(dtype=wp.int32)    # triangles objects can touch
     contact_tri_rest: wp.array(dtype=wp.vec2)  # their rest centroids (xy), m
     # objects (static)
@@ -384,14 +388,24 @@ def accumulate_bending(e: int, k: int, nodes: wp.array2d(dtype=wp.int32),
 
 
 @wp.func
-def bending_row(e: int, k: int, row: wp.array(dtype=wp.int32), col: wp.array(dtype=wp.int32),
-                val: wp.array(dtype=float), x: wp.array2d(dtype=wp.vec3)):
+def bending_row(e: int, k: int, model: Model, x: wp.array2d(dtype=wp.vec3),
+                tips: wp.array2d(dtype=wp.vec3)):
     """Row k (free node k) of the constant bending operator applied to the positions:
     ``sum_j Q_kj x_j`` (m/m^2); the force is ``-B`` times it. Same forces as the per-edge
-    stencils (``accumulate_bending``), gathered per node: no atomics, no lock-node rows."""
-    acc = wp.vec3(0.0)
-    for q in range(row[k], row[k + 1]):
-        acc = acc + x[e, col[q]] * val[q]
+    stencils (``accumulate_bending``), gathered per node: no atomics, no lock-node rows.
+    Lock-node columns are folded into their tips (``sim._bending_rows_folded``): a lock
+    node is at ``tip + offset`` whenever this is evaluated."""
+    acc = model.bend_const[k]
+    q = model.bend_row[k]
+    end = model.bend_row[k + 1]
+    while q < end:
+        acc = acc + x[e, model.bend_col[q]] * model.bend_val[q]
+        q += 1
+    q = model.bend_trow[k]
+    end = model.bend_trow[k + 1]
+    while q < end:
+        acc = acc + tips[e, model.bend_tcol[q]] * model.bend_tval[q]
+        q += 1
     return acc
 
 
@@ -820,8 +834,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             for k in range(n_free):
                 state.f[e, model.free_nodes[k]] = (
                     state.f[e, model.free_nodes[k]]
-                    - bending_row(e, k, model.bend_row, model.bend_col, model.bend_val, state.x)
-                    * p.bending_stiffness)
+                    - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness)
         for o in range(n_obj):
             state.obj_force[e, o] = wp.vec3(0.0)
             state.obj_torque[e, o] = wp.vec3(0.0)
@@ -945,8 +958,8 @@ def bending_parallel(model: Model, state: State, p: Params):
     e, k = wp.tid()
     if state.status[e] == 0:
         n = model.free_nodes[k]
-        state.f[e, n] = state.f[e, n] - bending_row(e, k, model.bend_row, model.bend_col,
-                                                    model.bend_val, state.x) * p.bending_stiffness
+        state.f[e, n] = state.f[e, n] - bending_row(e, k, model, state.x,
+                                                    state.tips) * p.bending_stiffness
 
 
 @wp.kernel

@@ -257,10 +257,14 @@ class MembraneArraySim(Array):
         m.bend_nodes = arr(bn.astype(np.int32).reshape(-1, 4), wp.int32)
         m.bend_w = arr(bw.astype(f32).reshape(-1, 4), wp.vec4)
         m.bend_c = arr(bc.astype(f32), float)
-        row, col, val = _bending_rows(mesh, free)
+        row, col, val, trow, tcol, tval, const = _bending_rows_folded(mesh, free)
         m.bend_row = arr(row, wp.int32)
         m.bend_col = arr(col, wp.int32)
         m.bend_val = arr(val.astype(f32), float)
+        m.bend_trow = arr(trow, wp.int32)
+        m.bend_tcol = arr(tcol, wp.int32)
+        m.bend_tval = arr(tval.astype(f32), float)
+        m.bend_const = arr(const.astype(f32).reshape(-1, 3), wp.vec3)
         # Objects touch every triangle, except lock triangles under a dome cap (the cap
         # covers the lock patch: dome base radius >= lock radius).
         gcfg = geometry.config
@@ -549,7 +553,8 @@ class MembraneArraySim(Array):
                       device=dev)
             wp.launch(K.triangles_parallel, dim=(E, m.active_tri.shape[0]),
                       inputs=[m, s, self._fabric_struct], device=dev)
-            if self.fabric.bending_stiffness > 0 and m.bend_col.shape[0]:
+            if self.fabric.bending_stiffness > 0 and (m.bend_col.shape[0]
+                                                      or m.bend_tcol.shape[0]):
                 wp.launch(K.bending_parallel, dim=(E, m.free_nodes.shape[0]), inputs=[m, s, p],
                           device=dev)
             if self.n_objects:
@@ -701,6 +706,37 @@ def _bending_rows(mesh: MembraneMesh, free: np.ndarray
     q = q[np.flatnonzero(free)].tocsr()
     q.sum_duplicates()
     return q.indptr.astype(np.int32), q.indices.astype(np.int32), q.data.astype(float)
+
+
+def _bending_rows_folded(mesh: MembraneMesh, free: np.ndarray
+                         ) -> tuple[np.ndarray, ...]:
+    """``_bending_rows`` with the lock-node columns folded into their tips.
+
+    A lock node sits rigidly at ``tip + lock_offset`` whenever forces are evaluated, so
+    ``sum_{j lock} Q_kj x_j = sum_t W_kt tip_t + c_k`` with ``W_kt = sum_{j in lock(t)}
+    Q_kj`` (1/m^2) and ``c_k = sum_j Q_kj offset_j`` (m/m^2): the same operator with
+    fewer entries (about 40 % fewer at d/2). Returns the CSR over node columns (row,
+    col, val), the CSR over tip columns (trow, tcol, tval) and ``c`` ``(n_free, 3)``.
+    """
+    row, col, val = _bending_rows(mesh, free)
+    n_rows = len(row) - 1
+    r = np.repeat(np.arange(n_rows), np.diff(row))
+    lock = mesh.is_lock_node[col]
+    keep = ~lock
+    node_counts = np.bincount(r[keep], minlength=n_rows)
+    nrow = np.concatenate([[0], np.cumsum(node_counts)]).astype(np.int32)
+    ncol, nval = col[keep].astype(np.int32), val[keep]
+    const = np.zeros((n_rows, 3))
+    np.add.at(const, r[lock], val[lock, None] * mesh.lock_offset[col[lock]])
+    n_tips = mesh.n_tips
+    tips = mesh.lock_tip[col[lock]]
+    w = np.zeros((n_rows, n_tips))
+    np.add.at(w, (r[lock], tips), val[lock])
+    used = np.zeros((n_rows, n_tips), dtype=bool)
+    used[r[lock], tips] = True
+    tr, tc = np.nonzero(used)  # row-major: rows in order, tips ascending
+    trow = np.concatenate([[0], np.cumsum(np.bincount(tr, minlength=n_rows))]).astype(np.int32)
+    return nrow, ncol, nval, trow, tc.astype(np.int32), w[tr, tc], const
 
 
 def _fabric_struct(K, fab: FabricModel):
