@@ -59,3 +59,32 @@ def test_bending_rows_equal_the_edge_stencils(geometry):
     row, col, val = _bending_rows(mesh, free)
     csr = np.stack([-np.add.reduceat(val * x[col, d], row[:-1]) for d in range(3)], axis=1)
     np.testing.assert_allclose(csr, stencil[free], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("divisor", [2, 4])
+def test_folded_bending_rows_equal_the_full_operator(geometry, divisor):
+    """Folding the rigid lock nodes into their tips (sim._bending_rows_folded) must give
+    the same bending action Q x as the full operator whenever every lock node sits at
+    its tip plus its fixed offset."""
+    from membrane_sim.sim import _bending_rows, _bending_rows_folded
+
+    mesh = MembraneMesh.build(geometry, divisor)
+    free = ~mesh.is_lock_node
+    rng = np.random.default_rng(divisor)
+    tips = geometry.neutral_tips + rng.normal(0, 0.01, geometry.neutral_tips.shape)
+    x = mesh.rest_positions + rng.normal(0, 0.003, mesh.rest_positions.shape)
+    lock = mesh.lock_tip >= 0
+    x[lock] = tips[mesh.lock_tip[lock]] + mesh.lock_offset[lock]
+    row, col, val = _bending_rows(mesh, free)
+    full = np.stack([np.add.reduceat(val * x[col, d], row[:-1]) for d in range(3)], axis=1)
+    nrow, ncol, nval, trow, tcol, tval, const = _bending_rows_folded(mesh, free)
+    n_rows = len(nrow) - 1
+    assert n_rows == len(row) - 1
+    assert len(nval) + len(tval) < len(val)  # the point of folding: fewer entries
+    folded = const.copy()
+    r_node = np.repeat(np.arange(n_rows), np.diff(nrow))
+    np.add.at(folded, r_node, nval[:, None] * x[ncol])
+    r_tip = np.repeat(np.arange(n_rows), np.diff(trow))
+    np.add.at(folded, r_tip, tval[:, None] * tips[tcol])
+    scale = np.abs(full).max()
+    np.testing.assert_allclose(folded, full, rtol=0, atol=1e-9 * scale)
