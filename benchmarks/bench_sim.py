@@ -62,13 +62,10 @@ class OursRunner:
     label = "ours"
 
     def __init__(self, geometry, n_envs, with_object, *, divisor=2, edge=0.05, mass=0.05):
-        from membrane_sim.bodies import RigidObject
-        from membrane_sim.fabric import load_fabric
-        from membrane_sim.sim import MembraneArraySim
+        from membrane_sim.cli import standard_scene
 
-        objects = [RigidObject.box(edge, mass_kg=mass)] if with_object else []
-        self.sim = MembraneArraySim(geometry, load_fabric(), objects=objects, n_envs=n_envs,
-                                    device="cpu", divisor=divisor)
+        self.sim = standard_scene(geometry=geometry, n_envs=n_envs, divisor=divisor,
+                                  with_object=with_object, object_edge=edge, object_mass=mass)
         self.with_object = with_object
         self.physics_dt = float(self.sim.physics_dt)
 

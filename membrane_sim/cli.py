@@ -45,15 +45,17 @@ def travelling_wave(geometry, t: float | np.ndarray, *, amplitude: float = 0.01,
 
 
 def standard_scene(*, n_envs: int = 1, divisor: int = 2, device: str = "cpu", fabric=None,
-                   with_object: bool = True, config=None):
-    """The benchmark/demo scene: paper geometry, nylon-spandex fabric, one 50 mm box of
-    50 g resting at the array centre. Returns a ``MembraneArraySim``."""
+                   with_object: bool = True, config=None, geometry=None,
+                   object_edge: float = 0.05, object_mass: float = 0.05):
+    """The benchmark/demo scene: paper geometry (or ``geometry``), nylon-spandex fabric,
+    one box of ``object_edge`` m and ``object_mass`` kg (50 mm, 50 g) resting at the
+    array centre. Returns a ``MembraneArraySim``."""
     from control.kinematics import ArrayGeometry
     from membrane_sim.bodies import RigidObject
     from membrane_sim.sim import MembraneArraySim
 
-    geometry = ArrayGeometry.default()
-    objects = [RigidObject.box(0.05, mass_kg=0.05)] if with_object else []
+    geometry = ArrayGeometry.default() if geometry is None else geometry
+    objects = [RigidObject.box(object_edge, mass_kg=object_mass)] if with_object else []
     return MembraneArraySim(geometry, fabric, objects=objects, n_envs=n_envs, device=device,
                             config=config, divisor=divisor)
 
