@@ -466,7 +466,8 @@ class ArrayGeometry:
         cross = ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
                  - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
         tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
-        order = np.lexsort((self.cell_centroids_of(tri)[:, 0], self.cell_centroids_of(tri)[:, 1]))
+        centroids = self.cell_centroids_of(tri)
+        order = np.lexsort((centroids[:, 0], centroids[:, 1]))
         return tri[order]
 
     def cell_centroids_of(self, tri: np.ndarray) -> np.ndarray:
