@@ -640,23 +640,15 @@ class MembraneArraySim(Array):
 
     # --- control.array.Array ------------------------------------------------------------
     def _project(self, tips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Span projection (``control.projection.SpanProjection``: workspace clamp, then
-        the rho scaling of paper section 7) and a final workspace clamp; returns
+        """``control.projection.SpanProjection``: workspace clamp, then the rho scaling of
+        paper section 7 (its output is inside every delta's workspace); returns
         (safe tips, rho)."""
         if not hasattr(self, "_span_projection"):
-            try:
-                from control.projection import SpanProjection
-            except ImportError:  # control.projection absent: workspace clamp only
-                self._span_projection = None
-            else:
-                self._span_projection = SpanProjection(self.geometry)
-        rho = np.ones(self.n_envs)
-        if self._span_projection is not None:
-            res = self._span_projection(tips)
-            tips, rho = np.asarray(res.tips, dtype=float), np.asarray(res.rho, dtype=float)
-        local = self.geometry.to_delta_frame(tips)
-        projected, _ = self.geometry.kinematics.project(local)
-        return self.geometry.to_array_frame(projected), np.broadcast_to(rho, (self.n_envs,))
+            from control.projection import SpanProjection
+
+            self._span_projection = SpanProjection(self.geometry)
+        res = self._span_projection(tips)
+        return np.asarray(res.tips, dtype=float), np.asarray(res.rho, dtype=float)
 
     def command(self, tip_targets: np.ndarray) -> np.ndarray:
         """Set tip targets ``(n_envs, n_tips, 3)`` m after the span projection and the
