@@ -61,6 +61,9 @@ wp.config.quiet = True
 # No fast-math: the NaN guard relies on IEEE comparisons.
 wp.set_module_options({"enable_backward": False})
 
+LANES = 8            # triangles per SIMD group in the fused CPU path
+vec8f = wp.types.vector(length=LANES, dtype=wp.float32)
+vec8i = wp.types.vector(length=LANES, dtype=wp.int32)
 GRID = 16            # contact grid cells per side, per object
 GRID_SLOTS = 64      # triangles per grid cell
 TIP_SLOTS = 4        # dome caps per grid cell
@@ -104,6 +107,7 @@ class Params:
     max_speed: float          # m/s
     broadphase_margin: float  # m
     max_drift: float          # m, bound on in-plane node motion from rest (broadphase cull)
+    mass_scale: float         # s^2, dt^2 / (4 safety^2); 0 = no selective mass scaling
 
 
 @wp.struct
@@ -117,9 +121,12 @@ class Model:
     act_idx: wp.array(dtype=wp.vec3i)        # their nodes (packed, in active order)
     act_coef: wp.array(dtype=wp.vec4)        # their (ca, cb), 1/m
     act_area: wp.array(dtype=float)          # their reference areas, m^2
+    tri8_node: wp.array2d(dtype=vec8i)       # (n_groups, 3) active triangles in groups of LANES
+    tri8_coef: wp.array2d(dtype=vec8f)       # (n_groups, 5) ca0, ca1, cb0, cb1 (1/m), area (m^2)
     node_mass: wp.array(dtype=float)         # kg
     node_damp: wp.array(dtype=float)         # static diagonal damping (drag + strain rate), N s/m
     node_drag: wp.array(dtype=float)         # c_air * area, N s/m
+    node_kbend: wp.array(dtype=float)        # Gershgorin row bound of the bending stiffness, N/m
     free_nodes: wp.array(dtype=wp.int32)     # integrated nodes
     lock_nodes: wp.array(dtype=wp.int32)     # nodes on a lock patch
     lock_tip: wp.array(dtype=wp.int32)       # (n_nodes,) tip or -1
@@ -155,6 +162,7 @@ class State:
     v: wp.array2d(dtype=wp.vec3)        # (E, n_nodes) m/s
     f: wp.array2d(dtype=wp.vec3)        # scratch force, N
     damp: wp.array2d(dtype=float)       # scratch diagonal damping, N s/m
+    stiff: wp.array2d(dtype=float)      # scratch Gershgorin stiffness row bound, N/m
     tips: wp.array2d(dtype=wp.vec3)     # (E, n_tips) m
     tip_vel: wp.array2d(dtype=wp.vec3)  # m/s
     targets: wp.array2d(dtype=wp.vec3)  # m
@@ -189,6 +197,14 @@ def fibre_tension(eps: float, e0: float, k3: float):
     if eps <= 0.0:
         return 0.0
     return e0 * eps + k3 * eps * eps * eps
+
+
+@wp.func
+def fibre_stiffness(eps: float, e0: float, k3: float):
+    """Bound of the fibre term's Hessian in F: dT/deps (>= T / stretch), 0 when slack."""
+    if eps <= 0.0:
+        return 0.0
+    return e0 + 3.0 * k3 * eps * eps
 
 
 @wp.func
@@ -268,9 +284,12 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
     pb = ub * (fab.strain_rate_damping * wp.dot(ub, w1 * cb[0] + w2 * cb[1]))
     g1 = wp.vec3(0.0)
     g2 = wp.vec3(0.0)
+    hv = wp.vec3(0.0)
     if fab.kind == 0:
         pa = pa + ua * fibre_tension(la - 1.0, fab.warp_e0, fab.warp_k3)
         pb = pb + ub * fibre_tension(lb - 1.0, fab.weft_e0, fab.weft_k3)
+        hv = wp.vec3(fibre_stiffness(la - 1.0, fab.warp_e0, fab.warp_k3),
+                     fibre_stiffness(lb - 1.0, fab.weft_e0, fab.weft_k3), 0.0)
         fab_ = wp.dot(fa, fb)
         gam = fab_ * (ila * ilb)
         # eps_1 >= max fibre strain: a taut fibre past the gate strain means gate = 1
@@ -290,6 +309,9 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
             g2s = gam * gam
             tau = fab.shear_g0 * gam + fab.shear_g3 * gam * g2s
             gt = gate * tau
+            iab = ila + ilb
+            hv = wp.vec3(hv[0], hv[1], (gate * (fab.shear_g0 + 3.0 * fab.shear_g3 * g2s)
+                                        + 2.0 * wp.abs(gt)) * iab * iab)
             pa = pa + (ub - ua * gam) * (gt * ila)
             pb = pb + (ua - ub * gam) * (gt * ilb)
             slope = smooth_gate_slope(u) * fab.inv_gate_strain
@@ -322,7 +344,33 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
         P1 = f0 * S01 + f1 * S11
         g1 = -(P0 * dm[0, 0] + P1 * dm[0, 1] + pa * ca[0] + pb * cb[0]) * area
         g2 = -(P0 * dm[1, 0] + P1 * dm[1, 1] + pa * ca[1] + pb * cb[1]) * area
-    return g1, g2
+        # |d^2 W / dF^2| <= |S| + (lam + 2 mu) |F|^2 (Saint Venant-Kirchhoff + pretension)
+        hv = wp.vec3(0.0, 0.0, wp.abs(S00) + wp.abs(S11) + 2.0 * wp.abs(S01)
+                     + (fab.lam + 2.0 * fab.mu) * (wp.dot(f0, f0) + wp.dot(f1, f1)))
+    return g1, g2, hv
+
+
+@wp.func
+def stiffness_rows(ca: wp.vec2, cb: wp.vec2, area: float, hv: wp.vec3):
+    """Gershgorin bounds (N/m) of a triangle's stiffness rows at its nodes (0, 1, 2).
+
+    The element stiffness is ``A0 (C (x) I)^T H (C (x) I)`` with ``C`` the 2 x 3 matrix
+    of ``(ca_i, cb_i)`` and ``H`` the Hessian of W in (fa, fb); with ``hv`` = (bound of
+    its warp block, weft block, whole-matrix bound of the coupled shear/isotropic part),
+    row i's block norms sum to at most
+    ``A0 (h_a |ca_i| S_a + h_b |cb_i| S_b + h_s (|ca_i| + |cb_i|)(S_a + S_b))``,
+    ``S_a = sum_j |ca_j|``."""
+    a1 = wp.abs(ca[0])
+    a2 = wp.abs(ca[1])
+    a0 = wp.abs(ca[0] + ca[1])
+    b1 = wp.abs(cb[0])
+    b2 = wp.abs(cb[1])
+    b0 = wp.abs(cb[0] + cb[1])
+    sa = (a0 + a1 + a2) * hv[0]
+    sb = (b0 + b1 + b2) * hv[1]
+    ss = (a0 + a1 + a2 + b0 + b1 + b2) * hv[2]
+    return wp.vec3(a0 * sa + b0 * sb + (a0 + b0) * ss, a1 * sa + b1 * sb + (a1 + b1) * ss,
+                   a2 * sa + b2 * sb + (a2 + b2) * ss) * area
 
 
 @wp.func
@@ -357,16 +405,237 @@ def fabric_triangle_energy(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, ca: wp.vec2, c
 def accumulate_triangle(e: int, k: int, idx: wp.array(dtype=wp.vec3i),
                         coef: wp.array(dtype=wp.vec4), area: wp.array(dtype=float),
                         x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
-                        f: wp.array2d(dtype=wp.vec3), fab: Fabric):
-    """Fabric forces of active triangle k (packed static data: nodes, (ca, cb), area)."""
+                        f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
+                        fab: Fabric):
+    """Fabric forces of active triangle k (packed static data: nodes, (ca, cb), area),
+    and its stiffness row bounds into ``stiff``."""
     ii = idx[k]
     c = coef[k]
-    g1, g2 = fabric_triangle_forces(x[e, ii[0]], x[e, ii[1]], x[e, ii[2]], v[e, ii[0]],
-                                    v[e, ii[1]], v[e, ii[2]], wp.vec2(c[0], c[1]),
-                                    wp.vec2(c[2], c[3]), area[k], fab)
+    ca = wp.vec2(c[0], c[1])
+    cb = wp.vec2(c[2], c[3])
+    g1, g2, hv = fabric_triangle_forces(x[e, ii[0]], x[e, ii[1]], x[e, ii[2]], v[e, ii[0]],
+                                        v[e, ii[1]], v[e, ii[2]], ca, cb, area[k], fab)
     wp.atomic_add(f, e, ii[1], g1)
     wp.atomic_add(f, e, ii[2], g2)
     wp.atomic_sub(f, e, ii[0], g1 + g2)
+    rows = stiffness_rows(ca, cb, area[k], hv)
+    wp.atomic_add(stiff, e, ii[0], rows[0])
+    wp.atomic_add(stiff, e, ii[1], rows[1])
+    wp.atomic_add(stiff, e, ii[2], rows[2])
+
+
+@wp.func
+def lanes_sqrt(a: vec8f):
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.sqrt(a[i])
+    return r
+
+
+@wp.func
+def lanes_max(a: vec8f, s: float):
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.max(a[i], s)
+    return r
+
+
+@wp.func
+def lanes_clamp01(a: vec8f):
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.clamp(a[i], 0.0, 1.0)
+    return r
+
+
+@wp.func
+def lanes_abs(a: vec8f):
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.abs(a[i])
+    return r
+
+
+@wp.func
+def lanes_above(a: vec8f, thr: float):
+    """1 where |a| > thr, else 0."""
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.where(wp.abs(a[i]) > thr, 1.0, 0.0)
+    return r
+
+
+@wp.func
+def lanes_recip_above(a: vec8f, thr: float):
+    """1/a where a > thr, else 0."""
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.where(a[i] > thr, 1.0 / wp.max(a[i], thr), 0.0)
+    return r
+
+
+@wp.func
+def lanes_recip(a: vec8f):
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = 1.0 / a[i]
+    return r
+
+
+@wp.func
+def lanes_positive(a: vec8f):
+    """1 where a > 0, else 0."""
+    r = vec8f()
+    for i in range(LANES):
+        r[i] = wp.where(a[i] > 0.0, 1.0, 0.0)
+    return r
+
+
+@wp.func
+def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
+                          v: wp.array2d(dtype=wp.vec3), f: wp.array2d(dtype=wp.vec3),
+                          stiff: wp.array2d(dtype=float), want_stiff: int, fab: Fabric):
+    """Orthotropic fabric forces of the LANES active triangles of group g: the equations
+    of ``fabric_triangle_forces`` (kind 0) evaluated lane-wise on vec8 values so the
+    compiler emits SIMD arithmetic (Warp's CPU kernels are otherwise scalar); the branches
+    there are selects here, with the same results. Padding lanes have zero area."""
+    nn = model.tri8_node[g, 0]
+    n1 = model.tri8_node[g, 1]
+    n2 = model.tri8_node[g, 2]
+    e1x = vec8f()
+    e1y = vec8f()
+    e1z = vec8f()
+    e2x = vec8f()
+    e2y = vec8f()
+    e2z = vec8f()
+    w1x = vec8f()
+    w1y = vec8f()
+    w1z = vec8f()
+    w2x = vec8f()
+    w2y = vec8f()
+    w2z = vec8f()
+    for j in range(LANES):
+        p0 = x[e, nn[j]]
+        d1 = x[e, n1[j]] - p0
+        d2 = x[e, n2[j]] - p0
+        q0 = v[e, nn[j]]
+        u1 = v[e, n1[j]] - q0
+        u2 = v[e, n2[j]] - q0
+        e1x[j] = d1[0]
+        e1y[j] = d1[1]
+        e1z[j] = d1[2]
+        e2x[j] = d2[0]
+        e2y[j] = d2[1]
+        e2z[j] = d2[2]
+        w1x[j] = u1[0]
+        w1y[j] = u1[1]
+        w1z[j] = u1[2]
+        w2x[j] = u2[0]
+        w2y[j] = u2[1]
+        w2z[j] = u2[2]
+    a0 = model.tri8_coef[g, 0]
+    a1 = model.tri8_coef[g, 1]
+    b0 = model.tri8_coef[g, 2]
+    b1 = model.tri8_coef[g, 3]
+    area = model.tri8_coef[g, 4]
+    one = vec8f(1.0)
+    fax = wp.cw_mul(e1x, a0) + wp.cw_mul(e2x, a1)
+    fay = wp.cw_mul(e1y, a0) + wp.cw_mul(e2y, a1)
+    faz = wp.cw_mul(e1z, a0) + wp.cw_mul(e2z, a1)
+    fbx = wp.cw_mul(e1x, b0) + wp.cw_mul(e2x, b1)
+    fby = wp.cw_mul(e1y, b0) + wp.cw_mul(e2y, b1)
+    fbz = wp.cw_mul(e1z, b0) + wp.cw_mul(e2z, b1)
+    la2 = wp.cw_mul(fax, fax) + wp.cw_mul(fay, fay) + wp.cw_mul(faz, faz)
+    lb2 = wp.cw_mul(fbx, fbx) + wp.cw_mul(fby, fby) + wp.cw_mul(fbz, fbz)
+    la = lanes_max(lanes_sqrt(la2), 1.0e-9)
+    lb = lanes_max(lanes_sqrt(lb2), 1.0e-9)
+    ila = lanes_recip(la)
+    ilb = lanes_recip(lb)
+    # strain rates along the reference axes: ua . (w1 ca0 + w2 ca1)
+    rax = wp.cw_mul(w1x, a0) + wp.cw_mul(w2x, a1)
+    ray = wp.cw_mul(w1y, a0) + wp.cw_mul(w2y, a1)
+    raz = wp.cw_mul(w1z, a0) + wp.cw_mul(w2z, a1)
+    rbx = wp.cw_mul(w1x, b0) + wp.cw_mul(w2x, b1)
+    rby = wp.cw_mul(w1y, b0) + wp.cw_mul(w2y, b1)
+    rbz = wp.cw_mul(w1z, b0) + wp.cw_mul(w2z, b1)
+    dra = wp.cw_mul(wp.cw_mul(fax, rax) + wp.cw_mul(fay, ray) + wp.cw_mul(faz, raz), ila)
+    drb = wp.cw_mul(wp.cw_mul(fbx, rbx) + wp.cw_mul(fby, rby) + wp.cw_mul(fbz, rbz), ilb)
+    # tension-only fibres: T(eps) = e0 eps + k3 eps^3 for eps > 0
+    ea = lanes_max(la - one, 0.0)
+    eb = lanes_max(lb - one, 0.0)
+    ea2 = wp.cw_mul(ea, ea)
+    eb2 = wp.cw_mul(eb, eb)
+    ta = dra * fab.strain_rate_damping + wp.cw_mul(ea, vec8f(fab.warp_e0) + ea2 * fab.warp_k3)
+    tb = drb * fab.strain_rate_damping + wp.cw_mul(eb, vec8f(fab.weft_e0) + eb2 * fab.weft_k3)
+    # gated shear; |gamma| <= 1e-6 carries none (as the scalar routine)
+    fab_ = wp.cw_mul(fax, fbx) + wp.cw_mul(fay, fby) + wp.cw_mul(faz, fbz)
+    gam = wp.cw_mul(fab_, wp.cw_mul(ila, ilb))
+    gam = wp.cw_mul(gam, lanes_above(gam, 1.0e-6))
+    dc = la2 - lb2
+    sq = lanes_sqrt(wp.cw_mul(dc, dc) + wp.cw_mul(fab_, fab_) * 4.0)
+    lmax = lanes_sqrt((la2 + lb2 + sq) * 0.5)
+    u = lanes_clamp01((lmax - one) * fab.inv_gate_strain)
+    gate = wp.cw_mul(wp.cw_mul(u, u), vec8f(3.0) - u * 2.0)
+    g2s = wp.cw_mul(gam, gam)
+    gt = wp.cw_mul(gate, wp.cw_mul(gam, vec8f(fab.shear_g0) + g2s * fab.shear_g3))
+    slope = wp.cw_mul(u, one - u) * (6.0 * fab.inv_gate_strain)
+    psi = wp.cw_mul(g2s, vec8f(0.5 * fab.shear_g0) + g2s * (0.25 * fab.shear_g3))
+    coef = wp.cw_div(wp.cw_mul(psi, slope), lanes_max(lmax, 1.0e-9) * 2.0)  # 0 when padded
+    ci = wp.cw_mul(coef, lanes_recip_above(sq, 1.0e-9))
+    # pa = fa (ta/la - gam gt/la^2 + coef + dc ci) + fb (gt/(la lb) + 2 fab ci), pb alike
+    gti = wp.cw_mul(gt, ila)
+    gtj = wp.cw_mul(gt, ilb)
+    cross = wp.cw_mul(fab_, ci) * 2.0
+    sa_a = wp.cw_mul(ta, ila) - wp.cw_mul(wp.cw_mul(gam, gti), ila) + coef + wp.cw_mul(dc, ci)
+    sa_b = wp.cw_mul(gti, ilb) + cross
+    sb_b = wp.cw_mul(tb, ilb) - wp.cw_mul(wp.cw_mul(gam, gtj), ilb) + coef - wp.cw_mul(dc, ci)
+    sb_a = wp.cw_mul(gtj, ila) + cross
+    pax = wp.cw_mul(fax, sa_a) + wp.cw_mul(fbx, sa_b)
+    pay = wp.cw_mul(fay, sa_a) + wp.cw_mul(fby, sa_b)
+    paz = wp.cw_mul(faz, sa_a) + wp.cw_mul(fbz, sa_b)
+    pbx = wp.cw_mul(fbx, sb_b) + wp.cw_mul(fax, sb_a)
+    pby = wp.cw_mul(fby, sb_b) + wp.cw_mul(fay, sb_a)
+    pbz = wp.cw_mul(fbz, sb_b) + wp.cw_mul(faz, sb_a)
+    m1a = -wp.cw_mul(a0, area)
+    m1b = -wp.cw_mul(b0, area)
+    m2a = -wp.cw_mul(a1, area)
+    m2b = -wp.cw_mul(b1, area)
+    g1x = wp.cw_mul(pax, m1a) + wp.cw_mul(pbx, m1b)
+    g1y = wp.cw_mul(pay, m1a) + wp.cw_mul(pby, m1b)
+    g1z = wp.cw_mul(paz, m1a) + wp.cw_mul(pbz, m1b)
+    g2x = wp.cw_mul(pax, m2a) + wp.cw_mul(pbx, m2b)
+    g2y = wp.cw_mul(pay, m2a) + wp.cw_mul(pby, m2b)
+    g2z = wp.cw_mul(paz, m2a) + wp.cw_mul(pbz, m2b)
+    for j in range(LANES):
+        q1 = wp.vec3(g1x[j], g1y[j], g1z[j])
+        q2 = wp.vec3(g2x[j], g2y[j], g2z[j])
+        f[e, n1[j]] = f[e, n1[j]] + q1
+        f[e, n2[j]] = f[e, n2[j]] + q2
+        f[e, nn[j]] = f[e, nn[j]] - (q1 + q2)
+    if want_stiff != 0:
+        # stiffness row bounds, as stiffness_rows with hv of fabric_triangle_forces
+        ha = wp.cw_mul(lanes_positive(ea), vec8f(fab.warp_e0) + ea2 * (3.0 * fab.warp_k3))
+        hb = wp.cw_mul(lanes_positive(eb), vec8f(fab.weft_e0) + eb2 * (3.0 * fab.weft_k3))
+        iab = ila + ilb
+        hs = wp.cw_mul(wp.cw_mul(gate, vec8f(fab.shear_g0) + g2s * (3.0 * fab.shear_g3))
+                       + lanes_abs(gt) * 2.0, wp.cw_mul(iab, iab))
+        hs = wp.cw_mul(hs, lanes_above(gam, 0.0))
+        c1 = lanes_abs(a0)
+        c2 = lanes_abs(a1)
+        c0 = lanes_abs(a0 + a1)
+        d1_ = lanes_abs(b0)
+        d2_ = lanes_abs(b1)
+        d0_ = lanes_abs(b0 + b1)
+        sa = wp.cw_mul(c0 + c1 + c2, ha)
+        sb = wp.cw_mul(d0_ + d1_ + d2_, hb)
+        ss = wp.cw_mul(c0 + c1 + c2 + d0_ + d1_ + d2_, hs)
+        k0 = wp.cw_mul(wp.cw_mul(c0, sa) + wp.cw_mul(d0_, sb) + wp.cw_mul(c0 + d0_, ss), area)
+        k1 = wp.cw_mul(wp.cw_mul(c1, sa) + wp.cw_mul(d1_, sb) + wp.cw_mul(c1 + d1_, ss), area)
+        k2 = wp.cw_mul(wp.cw_mul(c2, sa) + wp.cw_mul(d2_, sb) + wp.cw_mul(c2 + d2_, ss), area)
+        for j in range(LANES):
+            stiff[e, nn[j]] = stiff[e, nn[j]] + k0[j]
+            stiff[e, n1[j]] = stiff[e, n1[j]] + k1[j]
+            stiff[e, n2[j]] = stiff[e, n2[j]] + k2[j]
 
 
 @wp.func
@@ -546,14 +815,18 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
 
 
 @wp.func
-def apply_membrane_reaction(e: int, t: int, bc: wp.vec3, force: wp.vec3, c: float,
+def apply_membrane_reaction(e: int, t: int, bc: wp.vec3, force: wp.vec3, c: float, kc: float,
                             tri: wp.array2d(dtype=wp.int32), lock_tip: wp.array(dtype=wp.int32),
-                            f: wp.array2d(dtype=wp.vec3), damp: wp.array2d(dtype=float)):
+                            f: wp.array2d(dtype=wp.vec3), damp: wp.array2d(dtype=float),
+                            stiff: wp.array2d(dtype=float)):
+    """Reaction on the triangle's free nodes, with its damping (N s/m) and normal
+    stiffness row bound ``kc w_k sum_l w_l = kc w_k`` (N/m)."""
     for k in range(3):
         n = tri[t, k]
         if lock_tip[n] < 0:
             wp.atomic_sub(f, e, n, force * bc[k])
             wp.atomic_add(damp, e, n, c * bc[k])
+            wp.atomic_add(stiff, e, n, kc * bc[k])
 
 
 @wp.func
@@ -657,8 +930,8 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
             i2 = model.tri[t, 2]
             vm = state.v[e, i0] * bc[0] + state.v[e, i1] * bc[1] + state.v[e, i2] * bc[2]
             fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction, p.friction_velocity)
-            apply_membrane_reaction(e, t, bc, fm, cc + cf, model.tri, model.lock_tip, state.f,
-                                    state.damp)
+            apply_membrane_reaction(e, t, bc, fm, cc + cf, kc, model.tri, model.lock_tip,
+                                    state.f, state.damp, state.stiff)
             force = force + fm
             dmat = dmat + contact_damping_matrix(nrm, cc, cf)
             dsum = dsum + cc + cf
@@ -792,6 +1065,14 @@ def integrate_object(e: int, o: int, model: Model, state: State, p: Params):
         state.obj_angvel[e, o] = wp.vec3(0.0)
 
 
+@wp.func
+def node_inertia(n: int, e: int, model: Model, state: State, p: Params):
+    """Inertia (kg) of free node n this substep: its mass, raised by selective mass
+    scaling to ``dt^2 K_n / (4 safety^2)`` where its Gershgorin stiffness bound ``K_n``
+    would otherwise make the explicit update unstable (``mass_scale`` = 0: the mass)."""
+    return wp.max(model.node_mass[n], state.stiff[e, n] * p.mass_scale)
+
+
 # ----------------------------------------------------------------------------------
 # fused CPU kernel: one thread per environment runs every substep
 # ----------------------------------------------------------------------------------
@@ -804,6 +1085,10 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     n_lock = model.lock_nodes.shape[0]
     n_free = model.free_nodes.shape[0]
     n_active = model.active_tri.shape[0]
+    n_groups = model.tri8_node.shape[0]
+    want_stiff = int(0)
+    if p.mass_scale > 0.0:
+        want_stiff = 1
     dt = p.dt
     for _s in range(n_substeps):
         if state.status[e] != 0:
@@ -827,9 +1112,15 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             n = model.free_nodes[k]
             state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
             state.damp[e, n] = model.node_damp[n]
-        for k in range(n_active):
-            accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, state.x,
-                                state.v, state.f, fab)
+            state.stiff[e, n] = model.node_kbend[n]
+        if fab.kind == 0:
+            for g in range(n_groups):
+                accumulate_triangles8(e, g, model, state.x, state.v, state.f, state.stiff,
+                                      want_stiff, fab)
+        else:
+            for k in range(n_active):
+                accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
+                                    state.x, state.v, state.f, state.stiff, fab)
         if p.bending_stiffness > 0.0:
             for k in range(n_free):
                 state.f[e, model.free_nodes[k]] = (
@@ -880,8 +1171,9 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                               + state.v[e, i2] * bc[2])
                         fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction,
                                                p.friction_velocity)
-                        apply_membrane_reaction(e, tm, bc, fm, cc + cf, model.tri, model.lock_tip,
-                                                state.f, state.damp)
+                        apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc, model.tri,
+                                                model.lock_tip, state.f, state.damp,
+                                                state.stiff)
                         fj = fj + fm
                         dmat = dmat + contact_damping_matrix(nrm, cc, cf)
                         dang = dang + (cc + cf) * wp.dot(r, r)
@@ -903,7 +1195,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # 3. integrate
         for k in range(n_free):
             n = model.free_nodes[k]
-            v = state.v[e, n] + state.f[e, n] * (dt / (model.node_mass[n] + dt * state.damp[e, n]))
+            v = state.v[e, n] + state.f[e, n] * (dt / (node_inertia(n, e, model, state, p)
+                                                      + dt * state.damp[e, n]))
             if not (wp.length(v) <= p.max_speed):  # also catches NaN
                 state.status[e] = state.substep[e] + 1
             state.v[e, n] = v
@@ -943,6 +1236,7 @@ def init_forces_parallel(model: Model, state: State, p: Params):
         n = model.free_nodes[k]
         state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
         state.damp[e, n] = model.node_damp[n]
+        state.stiff[e, n] = model.node_kbend[n]
 
 
 @wp.kernel
@@ -950,7 +1244,7 @@ def triangles_parallel(model: Model, state: State, fab: Fabric):
     e, k = wp.tid()
     if state.status[e] == 0:
         accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, state.x,
-                            state.v, state.f, fab)
+                            state.v, state.f, state.stiff, fab)
 
 
 @wp.kernel
@@ -996,7 +1290,7 @@ def integrate_nodes_parallel(model: Model, state: State, p: Params):
     e, k = wp.tid()
     if state.status[e] == 0:
         n = model.free_nodes[k]
-        v = state.v[e, n] + state.f[e, n] * (p.dt / (model.node_mass[n]
+        v = state.v[e, n] + state.f[e, n] * (p.dt / (node_inertia(n, e, model, state, p)
                                                     + p.dt * state.damp[e, n]))
         if not (wp.length(v) <= p.max_speed):
             state.status[e] = state.substep[e] + 1
@@ -1069,12 +1363,14 @@ def membrane_forces_kernel(idx: wp.array(dtype=wp.vec3i), coef: wp.array(dtype=w
                            bend_nodes: wp.array2d(dtype=wp.int32), bend_w: wp.array(dtype=wp.vec4),
                            bend_c: wp.array(dtype=float), bending_stiffness: float,
                            x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
-                           f: wp.array2d(dtype=wp.vec3), fab: Fabric):
-    """Fabric + bending forces only (no gravity, drag or contact) into ``f`` (zeroed by
-    the caller); for quasi-static solves and tests. One thread per environment."""
+                           f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
+                           fab: Fabric):
+    """Fabric + bending forces only (no gravity, drag or contact) into ``f``, the fabric's
+    stiffness row bounds into ``stiff`` (both zeroed by the caller); for quasi-static
+    solves and tests. One thread per environment."""
     e = wp.tid()
     for k in range(idx.shape[0]):
-        accumulate_triangle(e, k, idx, coef, area, x, v, f, fab)
+        accumulate_triangle(e, k, idx, coef, area, x, v, f, stiff, fab)
     if bending_stiffness > 0.0:
         for k in range(bend_nodes.shape[0]):
             accumulate_bending(e, k, bend_nodes, bend_w, bend_c, x, f, bending_stiffness)

@@ -48,10 +48,14 @@ class SimConfig:
     benchmark uses.
 
     physics_dt: s, the physics (control-visible) step; 0.5 ms is the paper's 2 kHz.
-    substeps: substeps per physics step; None = derived from the stability bound.
-    stability_safety: fraction of the explicit stability limit used when deriving
-        (the limit is computed for the sheet stretched to the strain limit everywhere;
-        the margin covers local strains beyond it).
+    substeps: substeps per physics step; None = 1 with mass scaling, else derived from
+        the explicit stability bound.
+    mass_scaling: selective mass scaling (see the module docstring): a free node whose
+        Gershgorin stiffness bound makes the explicit update unstable at the substep
+        gets the smallest extra inertia that restores stability, so the integrator is
+        stable at any strain. False: the plain explicit update at derived substeps.
+    stability_safety: fraction of the explicit stability limit used (derived substeps,
+        and the mass-scaling threshold ``dt^2 K / (4 safety^2)``).
     gravity: m/s^2, array frame.
     contact_stiffness: N/m^3, contact pressure per metre of penetration.
     contact_damping: N s/m^3, contact pressure per m/s of approach speed.
@@ -72,6 +76,7 @@ class SimConfig:
 
     physics_dt: float = 5e-4
     substeps: int | None = None
+    mass_scaling: bool = False
     stability_safety: float = 0.95
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     contact_stiffness: float = 1.5e6
@@ -113,6 +118,8 @@ class SimState:
     object_pos: ``(n_envs, n_obj, 3)`` m, centre of mass. object_quat: ``(n_envs, n_obj,
         4)`` (w, x, y, z), body -> array frame. object_vel: m/s. object_angvel: rad/s.
     lost: ``(n_envs, n_obj)`` bool. time: ``(n_envs,)`` s since the env's last reset.
+    node_inertia_scale: ``(n_envs, n_nodes)``: inertia / mass of each node in the last
+        substep (1 everywhere unless ``SimConfig.mass_scaling``).
     """
 
     tips: np.ndarray
@@ -124,6 +131,7 @@ class SimState:
     object_angvel: np.ndarray
     lost: np.ndarray
     time: np.ndarray
+    node_inertia_scale: np.ndarray
 
     @property
     def object_yaw(self) -> np.ndarray:
@@ -219,7 +227,9 @@ class MembraneArraySim(Array):
         ca, cb = dminv @ a, dminv @ b
         self._stable_dt = _stability_dt(mesh, fab, free, self.node_mass,
                                         cfg.contact_stiffness)
-        if cfg.substeps is None:
+        if cfg.substeps is None and cfg.mass_scaling:
+            self.substeps = 1
+        elif cfg.substeps is None:
             self.substeps = max(1, int(math.ceil(cfg.physics_dt
                                                  / (cfg.stability_safety * self._stable_dt))))
         else:
@@ -242,6 +252,10 @@ class MembraneArraySim(Array):
         m.act_idx = arr(mesh.triangles[active].astype(np.int32), wp.vec3i)
         m.act_coef = arr(np.concatenate([ca[active], cb[active]], axis=1).astype(f32), wp.vec4)
         m.act_area = arr(mesh.rest_area[active].astype(f32), float)
+        node8, coef8 = _triangle_groups(mesh.triangles[active], ca[active], cb[active],
+                                        mesh.rest_area[active], K.LANES)
+        m.tri8_node = arr(node8, K.vec8i)
+        m.tri8_coef = arr(coef8, K.vec8f)
         m.node_mass = arr(self.node_mass.astype(f32), float)
         drag = fab.air_damping * mesh.node_area
         m.node_drag = arr(drag.astype(f32), float)
@@ -265,6 +279,12 @@ class MembraneArraySim(Array):
         m.bend_tcol = arr(tcol, wp.int32)
         m.bend_tval = arr(tval.astype(f32), float)
         m.bend_const = arr(const.astype(f32).reshape(-1, 3), wp.vec3)
+        # Gershgorin row bound of the (constant) bending stiffness B Q, free-node rows.
+        kbend = np.zeros(mesh.n_nodes)
+        kbend[free] = fab.bending_stiffness * np.bincount(
+            np.repeat(np.arange(len(row) - 1), np.diff(row)), weights=np.abs(val),
+            minlength=len(row) - 1)
+        m.node_kbend = arr(kbend.astype(f32), float)
         # Objects touch every triangle, except lock triangles under a dome cap (the cap
         # covers the lock patch: dome base radius >= lock radius).
         gcfg = geometry.config
@@ -314,6 +334,8 @@ class MembraneArraySim(Array):
         p.max_speed = cfg.max_speed
         p.broadphase_margin = cfg.broadphase_margin
         p.max_drift = cfg.max_drift
+        p.mass_scale = (self.dt ** 2 / (4.0 * cfg.stability_safety ** 2)
+                        if cfg.mass_scaling else 0.0)
         self._params = p
 
         # --- dynamic state ---
@@ -323,6 +345,7 @@ class MembraneArraySim(Array):
         s.v = wp.zeros((E, N), dtype=wp.vec3, device=dev)
         s.f = wp.zeros((E, N), dtype=wp.vec3, device=dev)
         s.damp = wp.zeros((E, N), dtype=float, device=dev)
+        s.stiff = wp.zeros((E, N), dtype=float, device=dev)
         s.tips = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.tip_vel = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.targets = wp.zeros((E, T), dtype=wp.vec3, device=dev)
@@ -620,7 +643,17 @@ class MembraneArraySim(Array):
             object_angvel=s.obj_angvel.numpy().astype(float).reshape(self.n_envs, n_o, 3),
             lost=s.lost.numpy().reshape(self.n_envs, n_o).astype(bool),
             time=self._time.copy(),
+            node_inertia_scale=self._inertia_scale(),
         )
+
+    def _inertia_scale(self) -> np.ndarray:
+        scale = np.ones((self.n_envs, self.mesh.n_nodes))
+        if self._params.mass_scale > 0:
+            stiff = self._state.stiff.numpy().astype(float)
+            free = self.free_mask
+            scale[:, free] = np.maximum(
+                1.0, stiff[:, free] * self._params.mass_scale / self.node_mass[free])
+        return scale
 
     def energy(self) -> np.ndarray:
         """``(n_envs, 4)`` J: kinetic (free nodes + objects), fabric elastic, bending,
@@ -678,6 +711,30 @@ class MembraneArraySim(Array):
         tips = self.read_tips()
         self._targets_np = tips
         self._state.targets.assign(tips.astype(np.float32))
+
+
+def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.ndarray,
+                     lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Active triangles packed in groups of ``lanes`` for the SIMD force routine:
+    nodes ``(n_groups, 3, lanes)`` int32 and ``(ca0, ca1, cb0, cb1, area)``
+    ``(n_groups, 5, lanes)`` float32. The last group is padded with zero-area copies of
+    the first triangle (they add nothing)."""
+    n = len(tri)
+    groups = max(1, -(-n // lanes))
+    pad = groups * lanes - n
+    first = np.zeros(1, dtype=np.int64) if n else None
+    if n == 0:
+        tri, ca, cb, area = (np.zeros((1, 3), np.int64), np.zeros((1, 2)), np.zeros((1, 2)),
+                             np.zeros(1))
+        pad = lanes - 1
+        first = np.zeros(1, dtype=np.int64)
+    tri = np.concatenate([tri, np.repeat(tri[first], pad, axis=0)])
+    coef = np.concatenate([ca, cb, area[:, None]], axis=1)
+    coef = np.concatenate([coef, np.zeros((pad, 5))])
+    coef[len(coef) - pad:, :] = 0.0
+    node8 = tri.reshape(groups, lanes, 3).transpose(0, 2, 1).astype(np.int32)
+    coef8 = coef.reshape(groups, lanes, 5).transpose(0, 2, 1).astype(np.float32)
+    return np.ascontiguousarray(node8), np.ascontiguousarray(coef8)
 
 
 def _bending_rows(mesh: MembraneMesh, free: np.ndarray
@@ -815,7 +872,9 @@ def membrane_forces(mesh: MembraneMesh, fabric: FabricModel, positions: np.ndarr
     x = wp.array(pos, dtype=wp.vec3, device=device)
     v = wp.array(vel.reshape(E, N, 3), dtype=wp.vec3, device=device)
     f = wp.zeros((E, N), dtype=wp.vec3, device=device)
+    stiff = wp.zeros((E, N), dtype=float, device=device)
     wp.launch(K.membrane_forces_kernel, dim=E,
-              inputs=static + [float(fabric.bending_stiffness), x, v, f, _fabric_struct(K, fabric)],
+              inputs=static + [float(fabric.bending_stiffness), x, v, f, stiff,
+                               _fabric_struct(K, fabric)],
               device=device)
     return f.numpy().astype(float)
