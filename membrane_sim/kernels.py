@@ -309,9 +309,12 @@ def fabric_triangle_forces(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v
             g2s = gam * gam
             tau = fab.shear_g0 * gam + fab.shear_g3 * gam * g2s
             gt = gate * tau
-            iab = ila + ilb
+            # |H| of gate * s(gamma) for a fixed gate: |grad gamma|^2 <= 1/la^2 + 1/lb^2 and
+            # |hess gamma| <= (2 + 3|gamma|)(1/la^2 + 1/lb^2), so
+            # h_s = (gate s'' + |gate s'| (2 + 3|gamma|)) (1/la^2 + 1/lb^2).
             hv = wp.vec3(hv[0], hv[1], (gate * (fab.shear_g0 + 3.0 * fab.shear_g3 * g2s)
-                                        + 2.0 * wp.abs(gt)) * iab * iab)
+                                        + wp.abs(gt) * (2.0 + 3.0 * wp.abs(gam)))
+                         * (ila * ila + ilb * ilb))
             pa = pa + (ub - ua * gam) * (gt * ila)
             pb = pb + (ua - ub * gam) * (gt * ilb)
             slope = smooth_gate_slope(u) * fab.inv_gate_strain
@@ -358,19 +361,22 @@ def stiffness_rows(ca: wp.vec2, cb: wp.vec2, area: float, hv: wp.vec3):
     of ``(ca_i, cb_i)`` and ``H`` the Hessian of W in (fa, fb); with ``hv`` = (bound of
     its warp block, weft block, whole-matrix bound of the coupled shear/isotropic part),
     row i's block norms sum to at most
-    ``A0 (h_a |ca_i| S_a + h_b |cb_i| S_b + h_s (|ca_i| + |cb_i|)(S_a + S_b))``,
-    ``S_a = sum_j |ca_j|``."""
+    ``A0 (h_a |ca_i| S_a + h_b |cb_i| S_b + h_s r_i R)``, ``S_a = sum_j |ca_j|``,
+    ``r_i = |(ca_i, cb_i)|``, ``R = sum_j r_j``."""
     a1 = wp.abs(ca[0])
     a2 = wp.abs(ca[1])
     a0 = wp.abs(ca[0] + ca[1])
     b1 = wp.abs(cb[0])
     b2 = wp.abs(cb[1])
     b0 = wp.abs(cb[0] + cb[1])
+    r0 = wp.sqrt(a0 * a0 + b0 * b0)
+    r1 = wp.sqrt(a1 * a1 + b1 * b1)
+    r2 = wp.sqrt(a2 * a2 + b2 * b2)
     sa = (a0 + a1 + a2) * hv[0]
     sb = (b0 + b1 + b2) * hv[1]
-    ss = (a0 + a1 + a2 + b0 + b1 + b2) * hv[2]
-    return wp.vec3(a0 * sa + b0 * sb + (a0 + b0) * ss, a1 * sa + b1 * sb + (a1 + b1) * ss,
-                   a2 * sa + b2 * sb + (a2 + b2) * ss) * area
+    ss = (r0 + r1 + r2) * hv[2]
+    return wp.vec3(a0 * sa + b0 * sb + r0 * ss, a1 * sa + b1 * sb + r1 * ss,
+                   a2 * sa + b2 * sb + r2 * ss) * area
 
 
 @wp.func
@@ -616,9 +622,9 @@ def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.v
         # stiffness row bounds, as stiffness_rows with hv of fabric_triangle_forces
         ha = wp.cw_mul(lanes_positive(ea), vec8f(fab.warp_e0) + ea2 * (3.0 * fab.warp_k3))
         hb = wp.cw_mul(lanes_positive(eb), vec8f(fab.weft_e0) + eb2 * (3.0 * fab.weft_k3))
-        iab = ila + ilb
+        il2 = wp.cw_mul(ila, ila) + wp.cw_mul(ilb, ilb)
         hs = wp.cw_mul(wp.cw_mul(gate, vec8f(fab.shear_g0) + g2s * (3.0 * fab.shear_g3))
-                       + lanes_abs(gt) * 2.0, wp.cw_mul(iab, iab))
+                       + wp.cw_mul(lanes_abs(gt), vec8f(2.0) + lanes_abs(gam) * 3.0), il2)
         hs = wp.cw_mul(hs, lanes_above(gam, 0.0))
         c1 = lanes_abs(a0)
         c2 = lanes_abs(a1)
@@ -626,12 +632,15 @@ def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.v
         d1_ = lanes_abs(b0)
         d2_ = lanes_abs(b1)
         d0_ = lanes_abs(b0 + b1)
+        r0 = lanes_sqrt(wp.cw_mul(c0, c0) + wp.cw_mul(d0_, d0_))
+        r1 = lanes_sqrt(wp.cw_mul(c1, c1) + wp.cw_mul(d1_, d1_))
+        r2 = lanes_sqrt(wp.cw_mul(c2, c2) + wp.cw_mul(d2_, d2_))
         sa = wp.cw_mul(c0 + c1 + c2, ha)
         sb = wp.cw_mul(d0_ + d1_ + d2_, hb)
-        ss = wp.cw_mul(c0 + c1 + c2 + d0_ + d1_ + d2_, hs)
-        k0 = wp.cw_mul(wp.cw_mul(c0, sa) + wp.cw_mul(d0_, sb) + wp.cw_mul(c0 + d0_, ss), area)
-        k1 = wp.cw_mul(wp.cw_mul(c1, sa) + wp.cw_mul(d1_, sb) + wp.cw_mul(c1 + d1_, ss), area)
-        k2 = wp.cw_mul(wp.cw_mul(c2, sa) + wp.cw_mul(d2_, sb) + wp.cw_mul(c2 + d2_, ss), area)
+        ss = wp.cw_mul(r0 + r1 + r2, hs)
+        k0 = wp.cw_mul(wp.cw_mul(c0, sa) + wp.cw_mul(d0_, sb) + wp.cw_mul(r0, ss), area)
+        k1 = wp.cw_mul(wp.cw_mul(c1, sa) + wp.cw_mul(d1_, sb) + wp.cw_mul(r1, ss), area)
+        k2 = wp.cw_mul(wp.cw_mul(c2, sa) + wp.cw_mul(d2_, sb) + wp.cw_mul(r2, ss), area)
         for j in range(LANES):
             stiff[e, nn[j]] = stiff[e, nn[j]] + k0[j]
             stiff[e, n1[j]] = stiff[e, n1[j]] + k1[j]
