@@ -42,7 +42,10 @@ Contact (penalty, per object surface sample sphere of radius ``r_s``):
   Normal force ``f_n = max(0, k pen - c v_n)`` (N), Coulomb friction regularised over
   ``v_eps``: ``f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_eps^2)``.
 
-Broadphase: every ``broadphase_every`` physics steps each object bins the membrane
+Broadphase: whenever the bound on relative motion since the last rebuild (the running
+sum over substeps of (fastest node or tip speed + fastest object surface speed) x dt)
+reaches ``broadphase_margin``, and at least every ``broadphase_every`` physics steps,
+each object bins the membrane
 triangles near it (grown by sample radius + skin + margin) and the dome caps into a
 GRID x GRID grid over its bounding square; a sample then tests only its cell's entries.
 Lock triangles under a dome cap are not candidates (the cap covers the lock patch).
@@ -186,6 +189,12 @@ class State:
     near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*TIP_SLOTS) domes per cell
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
+    drift: wp.array(dtype=float)           # (E,) m, bound on relative motion since the rebuild
+    speed_max: wp.array(dtype=float)       # (E,) m/s, this substep's fastest free node
+    tip_speed_max: wp.array(dtype=float)   # (E,) m/s, and fastest tip (parallel path)
+    obj_speed_max: wp.array(dtype=float)   # (E,) m/s, and fastest object surface (parallel path)
+    since_rebuild: wp.array(dtype=wp.int32)  # (E,) substeps since the last contact rebuild
+    rebuilds: wp.array(dtype=wp.int32)     # (E,) contact rebuilds since reset (diagnostic)
     substep: wp.array(dtype=wp.int32)      # (E,) substeps done since reset
 
 
@@ -1040,8 +1049,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
 
 @wp.func
 def integrate_object(e: int, o: int, model: Model, state: State, p: Params):
+    """Advance object o one substep; returns its surface-speed bound |v| + |w| r (m/s)
+    (0 once lost)."""
     if state.lost[e, o] != 0:
-        return
+        return 0.0
     m = model.obj_mass[o]
     A = wp.identity(n=3, dtype=float) * m + state.obj_damp[e, o] * p.dt
     dv = wp.inverse(A) * ((state.obj_force[e, o] + p.gravity * m) * p.dt)
@@ -1072,6 +1083,17 @@ def integrate_object(e: int, o: int, model: Model, state: State, p: Params):
         state.lost[e, o] = 1
         state.obj_vel[e, o] = wp.vec3(0.0)
         state.obj_angvel[e, o] = wp.vec3(0.0)
+    return speed
+
+
+@wp.func
+def rebuild_due(e: int, p: Params, state: State, broadphase_every: int):
+    """Contact lists are rebuilt when the bound on how far any node, tip or object
+    sample can have moved since the last rebuild (sum of the fastest speeds times dt)
+    reaches the margin they were grown by, so no contact is ever missed; and at least
+    every ``broadphase_every`` substeps. Checked after the tips' servo update, so the
+    lists are built from the positions the substep's contacts use."""
+    return state.drift[e] >= p.broadphase_margin or state.since_rebuild[e] >= broadphase_every
 
 
 @wp.func
@@ -1102,20 +1124,29 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     for _s in range(n_substeps):
         if state.status[e] != 0:
             return
-        if state.substep[e] % broadphase_every == 0:
-            for o in range(n_obj):
-                broadphase(e, o, model, state, p)
         # 1. servo tips and rigid lock patches
+        vmax = float(0.0)
         for t in range(n_tips):
             old = state.tips[e, t]
             new = old + (state.targets[e, t] - old) * p.servo_alpha
             state.tips[e, t] = new
-            state.tip_vel[e, t] = (new - old) / dt
+            tv = (new - old) / dt
+            state.tip_vel[e, t] = tv
+            vmax = wp.max(vmax, wp.length(tv))
         for k in range(n_lock):
             n = model.lock_nodes[k]
             t = model.lock_tip[n]
             state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
             state.v[e, n] = state.tip_vel[e, t]
+        # contact lists, from the positions this substep's contacts see
+        state.drift[e] = state.drift[e] + vmax * dt
+        if n_obj > 0 and rebuild_due(e, p, state, broadphase_every):
+            for o in range(n_obj):
+                broadphase(e, o, model, state, p)
+            state.drift[e] = 0.0
+            state.since_rebuild[e] = 0
+            state.rebuilds[e] = state.rebuilds[e] + 1
+        vmax = float(0.0)
         # 2. forces
         for k in range(n_free):
             n = model.free_nodes[k]
@@ -1206,12 +1237,17 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             n = model.free_nodes[k]
             v = state.v[e, n] + state.f[e, n] * (dt / (node_inertia(n, e, model, state, p)
                                                       + dt * state.damp[e, n]))
-            if not (wp.length(v) <= p.max_speed):  # also catches NaN
+            speed = wp.length(v)
+            if not (speed <= p.max_speed):  # also catches NaN
                 state.status[e] = state.substep[e] + 1
+            vmax = wp.max(vmax, speed)
             state.v[e, n] = v
             state.x[e, n] = state.x[e, n] + v * dt
+        omax = float(0.0)
         for o in range(n_obj):
-            integrate_object(e, o, model, state, p)
+            omax = wp.max(omax, integrate_object(e, o, model, state, p))
+        state.drift[e] = state.drift[e] + (vmax + omax) * dt
+        state.since_rebuild[e] = state.since_rebuild[e] + 1
         state.substep[e] = state.substep[e] + 1
 
 
@@ -1225,7 +1261,18 @@ def tips_parallel(state: State, p: Params):
         old = state.tips[e, t]
         new = old + (state.targets[e, t] - old) * p.servo_alpha
         state.tips[e, t] = new
-        state.tip_vel[e, t] = (new - old) / p.dt
+        tv = (new - old) / p.dt
+        state.tip_vel[e, t] = tv
+        wp.atomic_max(state.tip_speed_max, e, wp.length(tv))
+
+
+@wp.kernel
+def tips_drift_parallel(state: State, p: Params):
+    """The tips' motion this substep counts toward the contact-list motion bound before
+    the lists are (maybe) rebuilt from the moved positions."""
+    e = wp.tid()
+    state.drift[e] = state.drift[e] + state.tip_speed_max[e] * p.dt
+    state.tip_speed_max[e] = 0.0
 
 
 @wp.kernel
@@ -1266,10 +1313,19 @@ def bending_parallel(model: Model, state: State, p: Params):
 
 
 @wp.kernel
-def broadphase_parallel(model: Model, state: State, p: Params):
+def broadphase_parallel(model: Model, state: State, p: Params, broadphase_every: int):
     e, o = wp.tid()
-    if state.status[e] == 0:
+    if state.status[e] == 0 and rebuild_due(e, p, state, broadphase_every):
         broadphase(e, o, model, state, p)
+
+
+@wp.kernel
+def broadphase_done_parallel(state: State, p: Params, broadphase_every: int):
+    e = wp.tid()
+    if state.status[e] == 0 and rebuild_due(e, p, state, broadphase_every):
+        state.drift[e] = 0.0
+        state.since_rebuild[e] = 0
+        state.rebuilds[e] = state.rebuilds[e] + 1
 
 
 @wp.kernel
@@ -1301,8 +1357,10 @@ def integrate_nodes_parallel(model: Model, state: State, p: Params):
         n = model.free_nodes[k]
         v = state.v[e, n] + state.f[e, n] * (p.dt / (node_inertia(n, e, model, state, p)
                                                     + p.dt * state.damp[e, n]))
-        if not (wp.length(v) <= p.max_speed):
+        speed = wp.length(v)
+        if not (speed <= p.max_speed):
             state.status[e] = state.substep[e] + 1
+        wp.atomic_max(state.speed_max, e, speed)
         state.v[e, n] = v
         state.x[e, n] = state.x[e, n] + v * p.dt
 
@@ -1311,12 +1369,17 @@ def integrate_nodes_parallel(model: Model, state: State, p: Params):
 def integrate_objects_parallel(model: Model, state: State, p: Params):
     e, o = wp.tid()
     if state.status[e] == 0:
-        integrate_object(e, o, model, state, p)
+        # objects' speeds add to the nodes' (the fused kernel sums the two maxima)
+        wp.atomic_max(state.obj_speed_max, e, integrate_object(e, o, model, state, p))
 
 
 @wp.kernel
-def advance_substep(state: State):
+def advance_substep(state: State, p: Params):
     e = wp.tid()
+    state.drift[e] = state.drift[e] + (state.speed_max[e] + state.obj_speed_max[e]) * p.dt
+    state.speed_max[e] = 0.0
+    state.obj_speed_max[e] = 0.0
+    state.since_rebuild[e] = state.since_rebuild[e] + 1
     state.substep[e] = state.substep[e] + 1
 
 

@@ -64,9 +64,11 @@ class SimConfig:
     depth_max: m, deepest a sample may sit under a triangle and still be pushed up.
     lost_margin: m, an object whose centre leaves the footprint by more is lost.
     max_speed: m/s, any node or object faster than this is an explosion.
-    broadphase_every: physics steps between contact candidate-list rebuilds.
-    broadphase_margin: m, slack added to the candidate search (covers the motion of
-        objects and membrane between rebuilds).
+    broadphase_every: most physics steps between contact candidate-list rebuilds; they
+        are also rebuilt whenever the bound on relative motion since the last one
+        reaches ``broadphase_margin`` (so no contact is missed).
+    broadphase_margin: m, slack added to the candidate search (the motion of objects
+        and membrane allowed between rebuilds).
     max_drift: m, bound on how far a membrane triangle moves in-plane from rest (the
         delta workspace); used to skip far triangles cheaply.
     pinned_boundary: hold the footprint's outer edge at rest (a framed sheet) instead
@@ -86,7 +88,7 @@ class SimConfig:
     depth_max: float = 0.01
     lost_margin: float = 0.02
     max_speed: float = 500.0
-    broadphase_every: int = 2
+    broadphase_every: int = 40
     broadphase_margin: float = 0.004
     max_drift: float = 0.06
     pinned_boundary: bool = False
@@ -372,6 +374,12 @@ class MembraneArraySim(Array):
         s.near_tip_count = wp.zeros((E, n_o, G2), dtype=wp.int32, device=dev)
         s.status = wp.zeros(E, dtype=wp.int32, device=dev)
         s.substep = wp.zeros(E, dtype=wp.int32, device=dev)
+        s.drift = wp.zeros(E, dtype=float, device=dev)
+        s.speed_max = wp.zeros(E, dtype=float, device=dev)
+        s.tip_speed_max = wp.zeros(E, dtype=float, device=dev)
+        s.obj_speed_max = wp.zeros(E, dtype=float, device=dev)
+        s.since_rebuild = wp.zeros(E, dtype=wp.int32, device=dev)
+        s.rebuilds = wp.zeros(E, dtype=wp.int32, device=dev)
         self._state = s
         self._time = np.zeros(E)
         self._steps = np.zeros(E, dtype=np.int64)
@@ -511,6 +519,10 @@ class MembraneArraySim(Array):
         if self.n_objects:
             put(s.grid_overflow, np.zeros(n, dtype=np.int32), ())
         put(s.substep, np.zeros(n, dtype=np.int32), ())
+        put(s.drift, np.zeros(n), ())
+        # rebuild the contact lists at the first substep
+        put(s.since_rebuild, np.full(n, 1 << 30, dtype=np.int32), ())
+        put(s.rebuilds, np.zeros(n, dtype=np.int32), ())
         self._time[ids] = 0.0
         self._steps[ids] = 0
 
@@ -554,11 +566,7 @@ class MembraneArraySim(Array):
                               self.config.broadphase_every * self.substeps],
                       device=self.device)
         else:
-            for k in range(n_steps):
-                if self.n_objects and (self._steps[0] + k) % self.config.broadphase_every == 0:
-                    wp.launch(K.broadphase_parallel, dim=(self.n_envs, self.n_objects),
-                              inputs=[self._model, self._state, self._params],
-                              device=self.device)
+            for _ in range(n_steps):
                 self._launch_physics_step()
         self._check(n_steps)
         self._time += n_steps * self.physics_dt
@@ -568,10 +576,16 @@ class MembraneArraySim(Array):
         wp, K = self._wp, self._K
         m, s, p, dev = self._model, self._state, self._params, self.device
         E = self.n_envs
+        every = self.config.broadphase_every * self.substeps
         for _ in range(self.substeps):
             wp.launch(K.tips_parallel, dim=(E, self.geometry.n_tips), inputs=[s, p], device=dev)
             wp.launch(K.lock_nodes_parallel, dim=(E, m.lock_nodes.shape[0]), inputs=[m, s],
                       device=dev)
+            wp.launch(K.tips_drift_parallel, dim=E, inputs=[s, p], device=dev)
+            if self.n_objects:
+                wp.launch(K.broadphase_parallel, dim=(E, self.n_objects),
+                          inputs=[m, s, p, every], device=dev)
+                wp.launch(K.broadphase_done_parallel, dim=E, inputs=[s, p, every], device=dev)
             wp.launch(K.init_forces_parallel, dim=(E, m.free_nodes.shape[0]), inputs=[m, s, p],
                       device=dev)
             wp.launch(K.triangles_parallel, dim=(E, m.active_tri.shape[0]),
@@ -591,7 +605,7 @@ class MembraneArraySim(Array):
             if self.n_objects:
                 wp.launch(K.integrate_objects_parallel, dim=(E, self.n_objects),
                           inputs=[m, s, p], device=dev)
-            wp.launch(K.advance_substep, dim=E, inputs=[s], device=dev)
+            wp.launch(K.advance_substep, dim=E, inputs=[s, p], device=dev)
 
     def _launch_physics_step(self) -> None:
         wp = self._wp

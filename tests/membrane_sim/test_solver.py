@@ -211,3 +211,17 @@ def test_command_applies_the_span_projection(geometry):
     assert rho[0] < 1.0
     spans = geometry.spans(sim._targets_np)
     assert spans.max() <= geometry.config.span_limit + 1e-6
+
+
+def test_motion_bounded_rebuilds_find_the_same_contacts(geometry, box):
+    """Contact lists rebuilt only when the motion bound reaches the margin give the same
+    trajectory as exact lists rebuilt before every substep with no margin (the lists only
+    filter candidates, so any complete list gives the same contacts)."""
+    lazy = MembraneArraySim(geometry, objects=[box])
+    eager = MembraneArraySim(geometry, objects=[box],
+                             config=SimConfig(broadphase_every=1, broadphase_margin=1e-9))
+    a = np.array(drive(lazy, 0.3))
+    b = np.array(drive(eager, 0.3))
+    n_lazy, n_eager = lazy._state.rebuilds.numpy()[0], eager._state.rebuilds.numpy()[0]
+    assert n_eager == 600 * eager.substeps and n_lazy < n_eager / 20, (n_lazy, n_eager)
+    np.testing.assert_allclose(a, b, atol=1e-7)
