@@ -1147,10 +1147,14 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.since_rebuild[e] = 0
             state.rebuilds[e] = state.rebuilds[e] + 1
         vmax = float(0.0)
-        # 2. forces
+        # 2. forces: gravity, drag and bending per node (one pass), then the fabric
+        has_bending = p.bending_stiffness > 0.0
         for k in range(n_free):
             n = model.free_nodes[k]
-            state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
+            fn = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
+            if has_bending:
+                fn = fn - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness
+            state.f[e, n] = fn
             state.damp[e, n] = model.node_damp[n]
             state.stiff[e, n] = model.node_kbend[n]
         if fab.kind == 0:
@@ -1161,11 +1165,6 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
                                     state.x, state.v, state.f, state.stiff, fab)
-        if p.bending_stiffness > 0.0:
-            for k in range(n_free):
-                state.f[e, model.free_nodes[k]] = (
-                    state.f[e, model.free_nodes[k]]
-                    - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness)
         for o in range(n_obj):
             state.obj_force[e, o] = wp.vec3(0.0)
             state.obj_torque[e, o] = wp.vec3(0.0)
