@@ -60,10 +60,12 @@ def best_of(fn: Callable[[], object], repeat: int = 3) -> tuple[float, object]:
 
 
 class Stopwatch:
-    """Accumulate wall time over several ``with watch:`` blocks (s)."""
+    """Accumulate wall time over several ``with watch:`` blocks (s); ``laps`` keeps each
+    block's time so a robust statistic (the median) can be quoted on a noisy machine."""
 
     def __init__(self) -> None:
         self.elapsed = 0.0
+        self.laps: list[float] = []
         self._start = 0.0
 
     def __enter__(self) -> "Stopwatch":
@@ -71,7 +73,18 @@ class Stopwatch:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.elapsed += time.perf_counter() - self._start
+        lap = time.perf_counter() - self._start
+        self.laps.append(lap)
+        self.elapsed += lap
+
+    @property
+    def median(self) -> float:
+        """Median block time (s); 0 before any block."""
+        if not self.laps:
+            return 0.0
+        laps = sorted(self.laps)
+        mid = len(laps) // 2
+        return laps[mid] if len(laps) % 2 else 0.5 * (laps[mid - 1] + laps[mid])
 
 
 def table(rows: Iterable[Sequence[object]], headers: Sequence[str]) -> str:

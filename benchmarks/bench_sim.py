@@ -8,8 +8,12 @@ period; 0.2 s is the paper's 5 Hz policy rate) after the span projection
 (``control.projection.SpanProjection``, computed outside the timed loop, identical for both
 sides). Both simulators run from
 rest after a short untimed warm-up (which also JIT-compiles Warp's kernels); their timed
-control steps are interleaved (ours, MuJoCo, ours, ...) so that load changes on a shared
-machine hit both sides alike.
+control steps are interleaved in blocks of ``--block`` steps (ours x block, MuJoCo x block,
+ours x block, ...) so that load changes on a shared machine hit both sides alike, while
+each side mostly runs with its own data in cache, as in a loop that only simulates.
+(``--block 1`` alternates every control step: each step then starts with the other
+simulator's data in the caches, which costs ours ~20 us per 0.5 ms at a 10 ms control
+period.)
 
 Our side: ``membrane_sim.sim.MembraneArraySim`` with the full default model (the
 nylon-spandex fabric from ``load_fabric()``, default ``SimConfig`` - its production time
@@ -22,12 +26,17 @@ OMP/OpenBLAS/MKL thread counts to 1 before numpy is imported; Warp's CPU kernels
 ``mj_step`` are single-threaded anyway.
 
 Figures per configuration (n_envs in ``--envs``, with and without the object):
-  us/0.5ms     wall microseconds per 0.5 ms of simulated time for the whole batch
+  us/0.5ms     wall microseconds per 0.5 ms of simulated time for the whole batch: the
+               median over the timed control steps (each ``control_dt`` of simulated time),
+               the same statistic for both sides, so a burst of load from a neighbour on a
+               shared machine does not decide the figure; ``mean`` is the plain total
+               wall time over simulated time
   us/0.5ms/env the same divided by n_envs (the per-core cost of one env)
   RTF          simulated seconds per wall second for each env (batch advances together)
   env-RTF      n_envs x RTF (env-seconds per wall second on this core)
   ratio        MuJoCo's us/0.5ms divided by ours (how many times faster ours is)
-plus ours on the d/4 mesh (object, one env) and its cost relative to d/2.
+plus ours on the d/4 mesh (object, one env) and its cost relative to d/2, the two meshes
+timed interleaved in the same loop.
 
 Run: python benchmarks/bench_sim.py [--quick] [--sim-seconds 2] [--envs 1 8 64]
 Last line: RESULT {"us_per_sim_step": ..., "rtf": ..., "mujoco_us_per_sim_step": ...,
@@ -119,21 +128,31 @@ class MujocoRunner:
         return self.sim.object_pose()[0][:, :2].copy()
 
 
-RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner}
+class OursD4Runner(OursRunner):
+    """Ours on the d/4 mesh (same scene), for the refinement cost."""
+
+    label = "ours_d4"
+
+    def __init__(self, geometry, n_envs, with_object, **kwargs):
+        kwargs["divisor"] = 4
+        super().__init__(geometry, n_envs, with_object, **kwargs)
+
+
+RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner, "ours_d4": OursD4Runner}
 
 
 # --------------------------------------------------------------------------------------
 # Timing
 # --------------------------------------------------------------------------------------
 def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, warmup, *,
-                divisor=2):
+                divisor=2, block=10):
     """Build each simulator in ``kinds``, warm them up, then time ``sim_seconds`` of the
     wave with their control steps *interleaved* (ours, MuJoCo, ours, ...), so a change in
     machine load during the run hits both sides alike. Returns ({kind: figures},
     {kind: error text}) - a side that fails to build or step is dropped and reported."""
     runners, build_s, errors = {}, {}, {}
     for kind in kinds:
-        kwargs = {"divisor": divisor} if kind == "ours" else {}
+        kwargs = {"divisor": divisor} if kind.startswith("ours") else {}
         t0 = time.perf_counter()
         try:
             runners[kind] = RUNNERS[kind](geometry, n_envs, with_object, **kwargs)
@@ -171,12 +190,16 @@ def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, w
     start_xy = {k: r.object_xy() for k, r in runners.items()}
     commands = [targets_at(t + i * control_dt) for i in range(n_ctrl)]
     watches = {k: _common.Stopwatch() for k in runners}
-    for c in commands:
+    for b0 in range(0, len(commands), block):
         for kind, r in list(runners.items()):
-            def timed(r=r, w=watches[kind], c=c):
-                with w:
-                    r.step(c, control_dt)
-            guarded(kind, timed)
+            for c in commands[b0:b0 + block]:
+                if kind not in runners:
+                    break
+
+                def timed(r=r, w=watches[kind], c=c):
+                    with w:
+                        r.step(c, control_dt)
+                guarded(kind, timed)
     simulated = n_ctrl * control_dt
     out = {}
     for kind, r in runners.items():
@@ -184,12 +207,13 @@ def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, w
         end_xy = r.object_xy()
         travel = (float(np.linalg.norm(end_xy - start_xy[kind], axis=-1).mean())
                   if start_xy[kind] is not None else math.nan)
-        us = wall / (simulated / STEP) * 1e6
+        us = watches[kind].median / (control_dt / STEP) * 1e6
         out[kind] = {
             "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": divisor,
             "simulated_s": simulated, "wall_s": wall, "build_s": build_s[kind],
             "us_per_sim_step": us, "us_per_sim_step_per_env": us / n_envs,
-            "rtf": simulated / wall, "env_rtf": n_envs * simulated / wall,
+            "us_per_sim_step_mean": wall / (simulated / STEP) * 1e6,
+            "rtf": STEP / (us * 1e-6), "env_rtf": n_envs * STEP / (us * 1e-6),
             "travel_mm": travel * 1e3, "describe": r.describe(),
         }
     return out, errors
@@ -217,6 +241,8 @@ def main() -> None:
                          "control period); 0.2 = the paper's 5 Hz policy rate")
     ap.add_argument("--warmup", type=float, default=0.4,
                     help="untimed simulated time before timing (s)")
+    ap.add_argument("--block", type=int, default=10,
+                    help="control steps each side runs in turn (count); default 10")
     ap.add_argument("--core", type=int, default=None,
                     help="CPU core to pin to (index); default the last allowed core")
     ap.add_argument("--skip-mujoco", action="store_true", help="time our simulator only")
@@ -229,6 +255,8 @@ def main() -> None:
         envs = args.envs or [1, 8, 64]
     if args.control_dt <= 0 or args.sim_seconds <= 0 or args.warmup < 0:
         ap.error("--control-dt and --sim-seconds must be > 0 s, --warmup >= 0 s")
+    if args.block < 1:
+        ap.error("--block must be >= 1 (control steps)")
 
     print(_common.pin_to_one_core(args.core) + "; thread pools set to 1")
     geometry = ArrayGeometry.default()
@@ -247,7 +275,7 @@ def main() -> None:
                 break
             secs = seconds_for(n, args.sim_seconds, args.control_dt)
             out, errors = run_configs(live, geometry, n, with_object, secs, args.control_dt,
-                                      args.warmup)
+                                      args.warmup, block=args.block)
             for kind, why in errors.items():
                 failed[kind] = why
                 print(f"{kind}: could not run ({why})")
@@ -257,18 +285,20 @@ def main() -> None:
                 r = out[kind]
                 results.append(r)
                 print(f"  {kind:6s} n_envs={n:3d} object={with_object!s:5s} "
-                      f"{r['us_per_sim_step']:10.1f} us/0.5ms  RTF {r['rtf']:8.3f}  "
+                      f"{r['us_per_sim_step']:10.1f} us/0.5ms (median; mean "
+                      f"{r['us_per_sim_step_mean']:.1f})  RTF {r['rtf']:8.3f}  "
                       f"({r['simulated_s']:.2f} s simulated in {r['wall_s']:.2f} s)", flush=True)
-    d4 = None
+    d4 = d2_same_run = None
     if "ours" in kinds and "ours" not in failed:
-        out, errors = run_configs(["ours"], geometry, 1, True,
+        out, errors = run_configs(["ours", "ours_d4"], geometry, 1, True,
                                   seconds_for(1, args.sim_seconds, args.control_dt),
-                                  args.control_dt, args.warmup, divisor=4)
-        d4 = out.get("ours")
-        if d4:
-            print(f"  ours   d/4 mesh, object, 1 env: {d4['us_per_sim_step']:.1f} us/0.5ms")
+                                  args.control_dt, args.warmup, block=args.block)
+        d4, d2_same_run = out.get("ours_d4"), out.get("ours")
+        if d4 and d2_same_run:
+            print(f"  ours   d/4 mesh, object, 1 env: {d4['us_per_sim_step']:.1f} us/0.5ms "
+                  f"(d/2 in the same loop: {d2_same_run['us_per_sim_step']:.1f})")
         else:
-            print(f"ours d/4: could not run ({errors.get('ours')})")
+            print(f"ours d/4: could not run ({errors.get('ours_d4') or errors.get('ours')})")
 
     for kind in kinds:
         first = next((r for r in results if r["kind"] == kind), None)
@@ -299,10 +329,10 @@ def main() -> None:
                                "env-RTF", "ratio", "box travel mm"]))
 
     ours1, mj1 = find("ours", 1, True), find("mujoco", 1, True)
-    if d4 is not None and ours1 is not None:
+    if d4 is not None and d2_same_run is not None:
         print(f"d/4 mesh: {d4['us_per_sim_step']:.1f} us/0.5ms = "
-              f"{d4['us_per_sim_step'] / ours1['us_per_sim_step']:.2f} x the d/2 cost "
-              f"(target <= 4.5 x)")
+              f"{d4['us_per_sim_step'] / d2_same_run['us_per_sim_step']:.2f} x the d/2 cost "
+              f"timed in the same loop (target <= 4.5 x)")
     if ours1 and mj1:
         print(f"targets: ours <= 30 us/0.5ms (RTF >= 16): {ours1['us_per_sim_step']:.1f} us, "
               f"RTF {ours1['rtf']:.1f}; >= 40 x faster than MuJoCo flex: "
@@ -316,6 +346,8 @@ def main() -> None:
         "ratio_vs_mujoco": (mj1["us_per_sim_step"] / ours1["us_per_sim_step"]
                             if ours1 and mj1 else None),
         "us_per_sim_step_d4": d4["us_per_sim_step"] if d4 else None,
+        "d4_over_d2": (d4["us_per_sim_step"] / d2_same_run["us_per_sim_step"]
+                       if d4 and d2_same_run else None),
     })
 
 
