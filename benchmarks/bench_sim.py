@@ -70,11 +70,16 @@ class OursRunner:
 
     label = "ours"
 
+    #: SimConfig overrides for our side (``--mass-scaling``); empty = the defaults
+    config_overrides: dict = {}
+
     def __init__(self, geometry, n_envs, with_object, *, divisor=2, edge=0.05, mass=0.05):
         from membrane_sim.cli import standard_scene
+        from membrane_sim.sim import SimConfig
 
         self.sim = standard_scene(geometry=geometry, n_envs=n_envs, divisor=divisor,
-                                  with_object=with_object, object_edge=edge, object_mass=mass)
+                                  with_object=with_object, object_edge=edge, object_mass=mass,
+                                  config=SimConfig(**self.config_overrides))
         self.with_object = with_object
         self.physics_dt = float(self.sim.physics_dt)
 
@@ -246,6 +251,9 @@ def main() -> None:
     ap.add_argument("--core", type=int, default=None,
                     help="CPU core to pin to (index); default the last allowed core")
     ap.add_argument("--skip-mujoco", action="store_true", help="time our simulator only")
+    ap.add_argument("--mass-scaling", action="store_true",
+                    help="our side with SimConfig(mass_scaling=True) (one substep; not the "
+                         "default model, so not the issue's headline figure)")
     ap.add_argument("--skip-ours", action="store_true", help="time MuJoCo flex only")
     args = ap.parse_args()
     if args.quick:
@@ -258,6 +266,8 @@ def main() -> None:
     if args.block < 1:
         ap.error("--block must be >= 1 (control steps)")
 
+    if args.mass_scaling:
+        OursRunner.config_overrides = {"mass_scaling": True}
     print(_common.pin_to_one_core(args.core) + "; thread pools set to 1")
     geometry = ArrayGeometry.default()
     print(f"scene: {geometry.n_cols} x {geometry.n_rows} tips, "

@@ -7,7 +7,10 @@ two launch strategies (``membrane_sim.sim`` picks one):
 * ``simulate_fused`` - one thread per environment runs many substeps, looping over
   tips, nodes, triangles and contacts inside the kernel. Warp runs CPU kernels
   single-threaded with ~10-20 us launch overhead, so this is the CPU path: one launch
-  per ``step()`` call.
+  per ``step()`` call. Its orthotropic fabric loop (``accumulate_triangles8``) evaluates
+  ``LANES`` = 8 triangles at once on ``vec8`` values, with selects for the scalar
+  routine's branches, so the compiler can use SIMD registers (same equations; tested
+  against ``fabric_triangle_forces``).
 * ``*_parallel`` kernels - one thread per (env, element); a substep is ~10 launches,
   captured in a CUDA graph by ``sim.py``. This is the GPU path (it also runs, slowly,
   on the CPU, which is how its equivalence with the fused path is tested).
@@ -25,6 +28,11 @@ Integrator, per substep ``dt``:
      Gershgorin bound of the damping Jacobian (drag, strain-rate damping, contact
      damping, friction tangent). Elastic forces are explicit, so ``dt`` must respect
      the stability bound that ``sim.py`` derives from the stiffest fabric state.
+     Opt-in selective mass scaling (``Params.mass_scale > 0``, ``SimConfig.mass_scaling``):
+     ``m`` above becomes ``max(m, dt^2 K / (4 safety^2))`` with ``K`` the node's
+     Gershgorin bound of the stiffness (fabric, from each triangle's Hessian bounds in
+     ``stiffness_rows``; bending; contact normal stiffness), so the explicit update is
+     stable at any strain; it changes the inertia of the nodes it touches.
   4. rigid objects: ``(M I + dt D_obj) dv = dt (F + M g)`` with ``D_obj`` the 3x3
      damping/friction Jacobian, ``w += dt I^-1 (tau - w x I w) / (1 + dt D_ang / I_min)``,
      ``x += dt v``, ``q += dt/2 (0, w) q`` normalised.

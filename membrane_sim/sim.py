@@ -17,6 +17,13 @@ stiffness; see ``_stability_dt``; for the default fabric this gives 2 substeps a
 4 at d/4 and 9 at d/8, checked stable up to ~80 % local strain). ``duration``
 of a ``step`` must be a whole number of physics steps.
 
+``SimConfig(mass_scaling=True)`` instead takes one substep per physics step at any mesh and
+raises the inertia of each node whose Gershgorin stiffness bound would make that step
+unstable (see ``kernels``). It is not the default: in the standard scene it touches about
+40 % of the nodes (mean inertia 1.3x the mass), because a power iteration shows one
+explicit 0.5 ms step is genuinely unstable there (lambda_max(M^-1 K) = 3.6e7 1/s^2 >
+(2/0.5 ms)^2); ``SimState.node_inertia_scale`` reports what it did.
+
 Frames and units: array frame, SI. Object orientation quaternions are ``(w, x, y, z)``
 at this API (Warp stores ``(x, y, z, w)`` internally).
 """
