@@ -4,7 +4,8 @@ benchmarks/bench_sim.py).
 Standard scene (paper geometry, nylon-spandex fabric with every default term on, one
 50 mm box of 50 g, 10 mm travelling wave commanded every 10 ms), one CPU core (Warp's
 CPU kernels are single-threaded). Prints microseconds of wall time per 0.5 ms of
-simulated time per environment and the real-time factor for d/2 and d/4, with and without
+simulated time per environment (the median 10 ms control step) and the real-time factor
+for d/2 and d/4, with and without
 the box, for n_envs = 1 and 8. The baseline of the ratio is the d/2 scene in the same run.
 Last line: RESULT {"us_per_sim_step": ..., "rtf": ..., "us_per_sim_step_d4": ...,
 "d4_over_d2": ...}.
@@ -26,16 +27,16 @@ def measure(divisor: int, with_object: bool, n_envs: int, seconds: float) -> flo
     control = 0.01
     n_cmd = int(round(seconds / control))
     sim.step(sim.read_tips(), sim.physics_dt)  # compile / warm up
-    wall = 0.0
+    laps = []
     for k in range(n_cmd):
         tips = travelling_wave(sim.geometry, k * control, amplitude=0.01, wavelength=0.1,
                                frequency=1.0)
         targets = np.broadcast_to(tips, (n_envs,) + tips.shape)
         t0 = time.perf_counter()
         sim.step(targets, control)
-        wall += time.perf_counter() - t0
-    steps = n_cmd * control / sim.physics_dt
-    return wall / steps / n_envs * 1e6
+        laps.append(time.perf_counter() - t0)
+    # the median control step: a burst of load from a neighbour does not decide it
+    return float(np.median(laps)) / (control / sim.physics_dt) / n_envs * 1e6
 
 
 def main() -> None:
