@@ -5,7 +5,9 @@ Standard scene (paper geometry, nylon-spandex fabric with every default term on,
 50 mm box of 50 g, 10 mm travelling wave commanded every 10 ms), one CPU core (Warp's
 CPU kernels are single-threaded). Prints microseconds of wall time per 0.5 ms of
 simulated time per environment (the median 10 ms control step) and the real-time factor
-for d/2 and d/4, with and without the box, for n_envs = 1 and 8. The baseline of the ratio is the d/2 scene in the same run.
+for d/2 and d/4, with and without the box, for n_envs = 1 and 8. The baseline of the
+ratio is the d/2 scene in the same run (run before it, not interleaved: bench_sim.py
+interleaves the two meshes).
 Last line: RESULT {"us_per_sim_step": ..., "rtf": ..., "us_per_sim_step_d4": ...,
 "d4_over_d2": ...}.
 """

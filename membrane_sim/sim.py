@@ -739,20 +739,14 @@ def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.n
     """Active triangles packed in groups of ``lanes`` for the SIMD force routine:
     nodes ``(n_groups, 3, lanes)`` int32 and ``(ca0, ca1, cb0, cb1, area)``
     ``(n_groups, 5, lanes)`` float32. The last group is padded with zero-area copies of
-    the first triangle (they add nothing)."""
-    n = len(tri)
-    groups = max(1, -(-n // lanes))
-    pad = groups * lanes - n
-    first = np.zeros(1, dtype=np.int64) if n else None
-    if n == 0:
+    the first triangle (they add nothing); no triangle at all gives one padded group."""
+    if len(tri) == 0:
         tri, ca, cb, area = (np.zeros((1, 3), np.int64), np.zeros((1, 2)), np.zeros((1, 2)),
                              np.zeros(1))
-        pad = lanes - 1
-        first = np.zeros(1, dtype=np.int64)
-    tri = np.concatenate([tri, np.repeat(tri[first], pad, axis=0)])
-    coef = np.concatenate([ca, cb, area[:, None]], axis=1)
-    coef = np.concatenate([coef, np.zeros((pad, 5))])
-    coef[len(coef) - pad:, :] = 0.0
+    groups = -(-len(tri) // lanes)
+    pad = groups * lanes - len(tri)
+    tri = np.concatenate([tri, np.repeat(tri[:1], pad, axis=0)])
+    coef = np.concatenate([np.concatenate([ca, cb, area[:, None]], axis=1), np.zeros((pad, 5))])
     node8 = tri.reshape(groups, lanes, 3).transpose(0, 2, 1).astype(np.int32)
     coef8 = coef.reshape(groups, lanes, 5).transpose(0, 2, 1).astype(np.float32)
     return np.ascontiguousarray(node8), np.ascontiguousarray(coef8)
