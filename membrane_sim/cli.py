@@ -85,6 +85,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "env 0 always starts at the array centre")
     parser.add_argument("--fabric", default=None, metavar="PATH",
                         help="fabric TOML (path); default assets/fabric/nylon_spandex_80_20.toml")
+    parser.add_argument("--substeps", type=int, default=None,
+                        help="substeps per 0.5 ms physics step (count); default derived from "
+                             "the fabric's stability bound (1 with --mass-scaling)")
+    parser.add_argument("--mass-scaling", action="store_true",
+                        help="selective mass scaling: one substep at any mesh, extra inertia "
+                             "on nodes that would be unstable (not the default model)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,11 +99,16 @@ def run(args: argparse.Namespace) -> int:
 
     from membrane_sim.fabric import load_fabric
 
+    from membrane_sim.sim import SimConfig
+
     if args.duration <= 0:
         raise SystemExit("--duration must be > 0 s")
+    if args.substeps is not None and args.substeps < 1:
+        raise SystemExit("--substeps must be >= 1 (count)")
     fabric = load_fabric(args.fabric)
     sim = standard_scene(n_envs=args.n_envs, divisor=args.divisor, device=args.device,
-                         fabric=fabric)
+                         fabric=fabric, config=SimConfig(substeps=args.substeps,
+                                                         mass_scaling=args.mass_scaling))
     geometry = sim.geometry
     rng = np.random.default_rng(args.seed)
     poses = np.broadcast_to(sim.default_object_poses(), (sim.n_envs, 1, 7)).copy()
@@ -108,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     start = sim.state().object_pos[:, 0].copy()
     print(f"waves sim: {sim.mesh.summary()}")
     print(f"  fabric {fabric.source}; physics dt {sim.physics_dt * 1e3:.2f} ms with "
-          f"{sim.substeps} substeps; {sim.n_envs} env(s) on {sim.device}")
+          f"{sim.substeps} substeps{' (mass scaling)' if args.mass_scaling else ''}; "
+          f"{sim.n_envs} env(s) on {sim.device}")
     print(f"  wave: amplitude {args.amplitude * 1e3:.1f} mm, wavelength "
           f"{args.wavelength * 1e3:.1f} mm, {args.frequency:g} Hz, heading {args.heading:g} deg")
     heading = math.radians(args.heading)

@@ -15,6 +15,13 @@ def test_waves_sim_runs_and_writes_png(tmp_path, capsys):
     assert (tmp_path / "sim_strain.png").stat().st_size > 1000
 
 
+def test_waves_sim_integrator_flags(tmp_path, capsys):
+    assert main(["sim", "--duration", "0.05", "--mass-scaling", "--out", str(tmp_path)]) == 0
+    assert "with 1 substeps (mass scaling)" in capsys.readouterr().out
+    assert main(["sim", "--duration", "0.05", "--substeps", "3", "--out", str(tmp_path)]) == 0
+    assert "with 3 substeps;" in capsys.readouterr().out
+
+
 def test_travelling_wave_shape(geometry):
     tips = travelling_wave(geometry, np.array([0.0, 0.1]), amplitude=0.01, wavelength=0.1)
     assert tips.shape == (2, geometry.n_tips, 3)
