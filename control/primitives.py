@@ -86,7 +86,10 @@ Delta_6's dome cap (the lowest tip of C_3), beside Delta_5 or off the array:
 ``bench_cell_primitives.py --divisor 4`` gives 7/60 at its 0.1 s polls (35/60 seen with
 0.05 s polls; d/8 matches d/4 on the test cell, 4/6 each, d/2 0/6).
 Neither the stall nor the pass-through is a mapping or contact bug: Table II's heights
-give the turn no slope above mu and C_3 no basin that holds the cube.
+give the turn no slope above mu and C_3 no basin that holds the cube. Nor is it the span
+limit: the table as printed, sent without any projection (spans up to 81.8 mm, 140 %
+fabric strain), also moves 0/30 cubes into C_3. Larger cubes, which span the corridor,
+do better: ``--sizes 0.015 0.025 0.04`` gives P2 0/60, 0/60, 34/60 (P0, P1 30/30 each).
 
 Each row of ``assets/primitives.toml`` stores the neutral position of its delta in the
 primitive frame (units of d, from C_0's centroid); ``CellPrimitives`` maps a row to the

@@ -145,6 +145,8 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
     "cube no longer stops in M but crosses C_3 in under 0.1 s and runs on to Delta_6's dome "
     "cap, Delta_5 or off the array (bench --divisor 4: 7/60 at 0.1 s polls; 35/60 at 0.05 s "
     "polls; d/8 = d/4 = 4/6 on this cell). No slope along the turn exceeds mu and C_3 has no "
-    "basin that captures the cube."))
+    "basin that captures the cube. Not the span limit either: Table II as printed, sent "
+    "unprojected (spans up to 81.8 mm, fabric at 140 % strain), also gives 0/30. A larger "
+    "cube feels the whole corridor: 25 mm 0/60, 40 mm 34/60 (bench --sizes)."))
 def test_cell_primitive_deflect_moves_cube_into_target_cell(cell_transfers):
     assert cell_transfers["P2"] > 0.5, cell_transfers
