@@ -1,0 +1,173 @@
+"""Where the simulator's time goes: each part of a substep timed alone on a frozen state.
+
+Standard scene (paper geometry, nylon-spandex fabric, one 50 mm box of 50 g) after 0.5 s of
+the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
+``--reps`` times inside one kernel launch (so launch overhead is out), best of
+``--repeat`` launches, on one env and one core:
+
+  fabric      the 8-lane SIMD fabric routine over every deformable triangle
+  bending     the CSR bending rows of every free node
+  nodes       tip servo, rigid lock nodes, per-node force init, the integration arithmetic
+  contact     every surface sample of the box against its grid cell's triangles and domes
+  broadphase  one rebuild of the box's contact lists (amortised: it runs only when the
+              motion bound reaches the margin; ``rebuilds_per_step`` says how often)
+
+Figures are microseconds per substep (per rebuild for broadphase), and the fused step's
+own time per 0.5 ms for comparison (``substeps`` substeps of the parts plus amortised
+rebuilds and the launch). The parts run on a copy of the state, so the scene is not
+advanced. Last line: RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
+"broadphase_us", "rebuilds_per_step", "substeps", "step_us"}.
+"""
+
+from __future__ import annotations
+
+import _common
+
+_common.limit_threads(1)
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import warp as wp  # noqa: E402
+
+from membrane_sim import kernels as K  # noqa: E402
+from membrane_sim.cli import standard_scene, travelling_wave  # noqa: E402
+
+
+@wp.kernel
+def _fabric(model: K.Model, state: K.State, fab: K.Fabric, reps: int):
+    e = wp.tid()
+    for _r in range(reps):
+        for g in range(model.tri8_node.shape[0]):
+            K.accumulate_triangles8(e, g, model, state.x, state.v, state.f, state.stiff, 0, fab)
+
+
+@wp.kernel
+def _bending(model: K.Model, state: K.State, p: K.Params, reps: int):
+    e = wp.tid()
+    for _r in range(reps):
+        for k in range(model.free_nodes.shape[0]):
+            n = model.free_nodes[k]
+            state.f[e, n] = state.f[e, n] - K.bending_row(e, k, model, state.x,
+                                                          state.tips) * p.bending_stiffness
+
+
+@wp.kernel
+def _nodes(model: K.Model, state: K.State, p: K.Params, reps: int):
+    e = wp.tid()
+    for _r in range(reps):
+        for t in range(state.tips.shape[1]):
+            old = state.tips[e, t]
+            new = old + (state.targets[e, t] - old) * p.servo_alpha
+            state.tip_vel[e, t] = (new - old) / p.dt
+        for k in range(model.lock_nodes.shape[0]):
+            n = model.lock_nodes[k]
+            t = model.lock_tip[n]
+            state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
+            state.v[e, n] = state.tip_vel[e, t]
+        for k in range(model.free_nodes.shape[0]):
+            n = model.free_nodes[k]
+            state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
+            state.damp[e, n] = model.node_damp[n]
+        for k in range(model.free_nodes.shape[0]):
+            n = model.free_nodes[k]
+            v = state.v[e, n] + state.f[e, n] * (p.dt / (K.node_inertia(n, e, model, state, p)
+                                                        + p.dt * state.damp[e, n]))
+            if not (wp.length(v) <= p.max_speed):
+                state.status[e] = state.substep[e] + 1
+            # keep the result live (scratch, restored after the timing)
+            state.speed_max[e] = wp.max(state.speed_max[e], wp.length(v))
+
+
+@wp.kernel
+def _contact(model: K.Model, state: K.State, p: K.Params, reps: int):
+    e = wp.tid()
+    for _r in range(reps):
+        for o in range(state.obj_pos.shape[1]):
+            for j in range(model.obj_sample_count[o]):
+                K.sample_contacts(e, o, model.obj_sample_start[o] + j, model, state, p)
+
+
+@wp.kernel
+def _broadphase(model: K.Model, state: K.State, p: K.Params, reps: int):
+    e = wp.tid()
+    for _r in range(reps):
+        for o in range(state.obj_pos.shape[1]):
+            K.broadphase(e, o, model, state, p)
+
+
+def _time(kernel, inputs, reps: int, repeat: int) -> float:
+    wp.launch(kernel, dim=1, inputs=inputs + [1])
+    wp.synchronize()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        wp.launch(kernel, dim=1, inputs=inputs + [reps])
+        wp.synchronize()
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return best * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reps", type=int, default=200, help="repetitions per launch (count)")
+    ap.add_argument("--repeat", type=int, default=7, help="launches per part, best taken")
+    ap.add_argument("--settle", type=float, default=0.5,
+                    help="simulated time of the wave before freezing the state (s)")
+    args = ap.parse_args()
+    if args.reps < 1 or args.repeat < 1 or args.settle < 0:
+        ap.error("--reps and --repeat must be >= 1, --settle >= 0 s")
+    print(_common.pin_to_one_core(None))
+
+    sim = standard_scene()
+    control = 0.01
+    n_settle = int(round(args.settle / control))
+    for k in range(n_settle):
+        sim.step(travelling_wave(sim.geometry, k * control, amplitude=0.01, wavelength=0.1,
+                                 frequency=1.0)[None], control)
+    rebuilds0 = int(sim._state.rebuilds.numpy()[0])
+    # the fused step itself, for comparison (median over 10 ms commands)
+    laps = []
+    for k in range(n_settle, n_settle + 30):
+        tips = travelling_wave(sim.geometry, k * control, amplitude=0.01, wavelength=0.1,
+                               frequency=1.0)
+        t0 = time.perf_counter()
+        sim.step(tips[None], control)
+        laps.append(time.perf_counter() - t0)
+    steps = 30 * control / sim.physics_dt
+    per_step_rebuilds = (int(sim._state.rebuilds.numpy()[0]) - rebuilds0) / steps
+    step_us = float(np.median(laps)) / (control / sim.physics_dt) * 1e6
+
+    m, s, p, fab = sim._model, sim._state, sim._params, sim._fabric_struct
+    saved = {name: getattr(s, name).numpy().copy()
+             for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max")}
+    parts = {
+        "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat),
+        "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat),
+        "nodes_us": _time(_nodes, [m, s, p], args.reps, args.repeat),
+        "contact_us": _time(_contact, [m, s, p], args.reps, args.repeat),
+        "broadphase_us": _time(_broadphase, [m, s, p], max(1, args.reps // 10), args.repeat),
+    }
+    for name, value in saved.items():  # the parts wrote scratch; leave the scene as it was
+        getattr(s, name).assign(value)
+
+    sub = sim.substeps
+    print(f"standard scene, d/2 mesh ({sim.mesh.n_nodes} nodes, "
+          f"{m.act_idx.shape[0]} deformable triangles, {int(sim.free_mask.sum())} free), "
+          f"box of {sim.objects[0].n_samples} samples; {sub} substeps per 0.5 ms")
+    for name, us in parts.items():
+        unit = "per rebuild" if name == "broadphase_us" else "per substep"
+        print(f"  {name[:-3]:10s} {us:7.2f} us {unit}")
+    accounted = (sub * (parts["fabric_us"] + parts["bending_us"] + parts["nodes_us"]
+                        + parts["contact_us"]) + per_step_rebuilds * parts["broadphase_us"])
+    print(f"  contact-list rebuilds: {per_step_rebuilds:.3f} per physics step")
+    print(f"fused step: {step_us:.1f} us per 0.5 ms; the parts account for {accounted:.1f} us")
+    _common.print_result({**{k: round(v, 2) for k, v in parts.items()},
+                          "rebuilds_per_step": round(per_step_rebuilds, 4), "substeps": sub,
+                          "step_us": round(step_us, 2)})
+
+
+if __name__ == "__main__":
+    main()
