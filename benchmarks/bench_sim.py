@@ -65,21 +65,30 @@ STEP = 5e-4  # the unit of simulated time the figures are quoted per (s): 2 kHz
 # --------------------------------------------------------------------------------------
 # The two simulators behind one small interface
 # --------------------------------------------------------------------------------------
-class OursRunner:
-    """``membrane_sim.sim.MembraneArraySim``, full default model, CPU."""
+class _Runner:
+    """What both sides share: ``sim`` with ``reset()`` and ``step(targets, duration)``."""
+
+    divisor = None  # mesh divisor of our side (None for MuJoCo's fixed 21.65 mm flex)
+
+    def reset(self):
+        self.sim.reset()
+
+    def step(self, targets, duration):
+        self.sim.step(targets, duration)
+
+
+class OursRunner(_Runner):
+    """``membrane_sim.sim.MembraneArraySim``, full default model (``config`` None), CPU."""
 
     label = "ours"
+    divisor = 2
 
-    #: SimConfig overrides for our side (``--mass-scaling``); empty = the defaults
-    config_overrides: dict = {}
-
-    def __init__(self, geometry, n_envs, with_object, *, divisor=2, edge=0.05, mass=0.05):
+    def __init__(self, geometry, n_envs, with_object, *, config=None, edge=0.05, mass=0.05):
         from membrane_sim.cli import standard_scene
-        from membrane_sim.sim import SimConfig
 
-        self.sim = standard_scene(geometry=geometry, n_envs=n_envs, divisor=divisor,
+        self.sim = standard_scene(geometry=geometry, n_envs=n_envs, divisor=self.divisor,
                                   with_object=with_object, object_edge=edge, object_mass=mass,
-                                  config=SimConfig(**self.config_overrides))
+                                  config=config)
         self.with_object = with_object
         self.physics_dt = float(self.sim.physics_dt)
 
@@ -90,19 +99,13 @@ class OursRunner:
                 f"{self.sim.mesh.n_nodes} nodes, fabric {self.sim.fabric.kind} "
                 f"({self.sim.fabric.source}), {cfg}")
 
-    def reset(self):
-        self.sim.reset()
-
-    def step(self, targets, duration):
-        self.sim.step(targets, duration)
-
     def object_xy(self):
         if not self.with_object:
             return None
         return np.asarray(self.sim.state().object_pos)[:, 0, :2].copy()
 
 
-class MujocoRunner:
+class MujocoRunner(_Runner):
     """``membrane_sim.mujoco_flex.MujocoFlexBatch``."""
 
     label = "mujoco"
@@ -121,12 +124,6 @@ class MujocoRunner:
                 f"{self.sim.mesh.n_nodes} nodes, E t = {m.membrane_stiffness:.3g} N/m, "
                 f"nu = {m.poisson_ratio:g} ({m.source})")
 
-    def reset(self):
-        self.sim.reset()
-
-    def step(self, targets, duration):
-        self.sim.step(targets, duration)
-
     def object_xy(self):
         if not self.with_object:
             return None
@@ -137,10 +134,7 @@ class OursD4Runner(OursRunner):
     """Ours on the d/4 mesh (same scene), for the refinement cost."""
 
     label = "ours_d4"
-
-    def __init__(self, geometry, n_envs, with_object, **kwargs):
-        kwargs["divisor"] = 4
-        super().__init__(geometry, n_envs, with_object, **kwargs)
+    divisor = 4
 
 
 RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner, "ours_d4": OursD4Runner}
@@ -150,14 +144,14 @@ RUNNERS = {"ours": OursRunner, "mujoco": MujocoRunner, "ours_d4": OursD4Runner}
 # Timing
 # --------------------------------------------------------------------------------------
 def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, warmup, *,
-                divisor=2, block=10):
+                block=10, ours_config=None):
     """Build each simulator in ``kinds``, warm them up, then time ``sim_seconds`` of the
     wave with their control steps *interleaved* (ours, MuJoCo, ours, ...), so a change in
     machine load during the run hits both sides alike. Returns ({kind: figures},
     {kind: error text}) - a side that fails to build or step is dropped and reported."""
     runners, build_s, errors = {}, {}, {}
     for kind in kinds:
-        kwargs = {"divisor": divisor} if kind.startswith("ours") else {}
+        kwargs = {"config": ours_config} if kind.startswith("ours") else {}
         t0 = time.perf_counter()
         try:
             runners[kind] = RUNNERS[kind](geometry, n_envs, with_object, **kwargs)
@@ -214,7 +208,7 @@ def run_configs(kinds, geometry, n_envs, with_object, sim_seconds, control_dt, w
                   if start_xy[kind] is not None else math.nan)
         us = watches[kind].median / (control_dt / STEP) * 1e6
         out[kind] = {
-            "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": divisor,
+            "kind": kind, "n_envs": n_envs, "object": with_object, "divisor": r.divisor,
             "simulated_s": simulated, "wall_s": wall, "build_s": build_s[kind],
             "us_per_sim_step": us, "us_per_sim_step_per_env": us / n_envs,
             "us_per_sim_step_mean": wall / (simulated / STEP) * 1e6,
@@ -266,8 +260,11 @@ def main() -> None:
     if args.block < 1:
         ap.error("--block must be >= 1 (control steps)")
 
+    ours_config = None
     if args.mass_scaling:
-        OursRunner.config_overrides = {"mass_scaling": True}
+        from membrane_sim.sim import SimConfig
+
+        ours_config = SimConfig(mass_scaling=True)
     print(_common.pin_to_one_core(args.core) + "; thread pools set to 1")
     geometry = ArrayGeometry.default()
     print(f"scene: {geometry.n_cols} x {geometry.n_rows} tips, "
@@ -285,7 +282,7 @@ def main() -> None:
                 break
             secs = seconds_for(n, args.sim_seconds, args.control_dt)
             out, errors = run_configs(live, geometry, n, with_object, secs, args.control_dt,
-                                      args.warmup, block=args.block)
+                                      args.warmup, block=args.block, ours_config=ours_config)
             for kind, why in errors.items():
                 failed[kind] = why
                 print(f"{kind}: could not run ({why})")
@@ -302,7 +299,8 @@ def main() -> None:
     if "ours" in kinds and "ours" not in failed:
         out, errors = run_configs(["ours", "ours_d4"], geometry, 1, True,
                                   seconds_for(1, args.sim_seconds, args.control_dt),
-                                  args.control_dt, args.warmup, block=args.block)
+                                  args.control_dt, args.warmup, block=args.block,
+                                  ours_config=ours_config)
         d4, d2_same_run = out.get("ours_d4"), out.get("ours")
         if d4 and d2_same_run:
             print(f"  ours   d/4 mesh, object, 1 env: {d4['us_per_sim_step']:.1f} us/0.5ms "
