@@ -198,8 +198,8 @@ class State:
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
     drift: wp.array(dtype=float)           # (E,) m, bound on relative motion since the rebuild
-    speed_max: wp.array(dtype=float)       # (E,) m/s, this substep's fastest free node
-    tip_speed_max: wp.array(dtype=float)   # (E,) m/s, and fastest tip (parallel path)
+    speed_max: wp.array(dtype=float)       # (E,) m/s, this substep's fastest tip, then free
+                                           # node (parallel path; tips_drift_parallel resets)
     obj_speed_max: wp.array(dtype=float)   # (E,) m/s, and fastest object surface (parallel path)
     since_rebuild: wp.array(dtype=wp.int32)  # (E,) substeps since the last contact rebuild
     rebuilds: wp.array(dtype=wp.int32)     # (E,) contact rebuilds since reset (diagnostic)
@@ -429,9 +429,9 @@ def accumulate_triangle(e: int, k: int, idx: wp.array(dtype=wp.vec3i),
                         coef: wp.array(dtype=wp.vec4), area: wp.array(dtype=float),
                         x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
                         f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
-                        fab: Fabric):
+                        want_stiff: int, fab: Fabric):
     """Fabric forces of active triangle k (packed static data: nodes, (ca, cb), area),
-    and its stiffness row bounds into ``stiff``."""
+    and (``want_stiff`` != 0, i.e. mass scaling) its stiffness row bounds into ``stiff``."""
     ii = idx[k]
     c = coef[k]
     ca = wp.vec2(c[0], c[1])
@@ -441,10 +441,11 @@ def accumulate_triangle(e: int, k: int, idx: wp.array(dtype=wp.vec3i),
     wp.atomic_add(f, e, ii[1], g1)
     wp.atomic_add(f, e, ii[2], g2)
     wp.atomic_sub(f, e, ii[0], g1 + g2)
-    rows = stiffness_rows(ca, cb, area[k], hv)
-    wp.atomic_add(stiff, e, ii[0], rows[0])
-    wp.atomic_add(stiff, e, ii[1], rows[1])
-    wp.atomic_add(stiff, e, ii[2], rows[2])
+    if want_stiff != 0:
+        rows = stiffness_rows(ca, cb, area[k], hv)
+        wp.atomic_add(stiff, e, ii[0], rows[0])
+        wp.atomic_add(stiff, e, ii[1], rows[1])
+        wp.atomic_add(stiff, e, ii[2], rows[2])
 
 
 @wp.func
@@ -1164,7 +1165,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                 fn = fn - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness
             state.f[e, n] = fn
             state.damp[e, n] = model.node_damp[n]
-            state.stiff[e, n] = model.node_kbend[n]
+            if want_stiff != 0:
+                state.stiff[e, n] = model.node_kbend[n]
         if fab.kind == 0:
             for g in range(n_groups):
                 accumulate_triangles8(e, g, model, state.x, state.v, state.f, state.stiff,
@@ -1172,7 +1174,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
-                                    state.x, state.v, state.f, state.stiff, fab)
+                                    state.x, state.v, state.f, state.stiff, want_stiff, fab)
         for o in range(n_obj):
             state.obj_force[e, o] = wp.vec3(0.0)
             state.obj_torque[e, o] = wp.vec3(0.0)
@@ -1270,7 +1272,7 @@ def tips_parallel(state: State, p: Params):
         state.tips[e, t] = new
         tv = (new - old) / p.dt
         state.tip_vel[e, t] = tv
-        wp.atomic_max(state.tip_speed_max, e, wp.length(tv))
+        wp.atomic_max(state.speed_max, e, wp.length(tv))
 
 
 @wp.kernel
@@ -1278,8 +1280,8 @@ def tips_drift_parallel(state: State, p: Params):
     """The tips' motion this substep counts toward the contact-list motion bound before
     the lists are (maybe) rebuilt from the moved positions."""
     e = wp.tid()
-    state.drift[e] = state.drift[e] + state.tip_speed_max[e] * p.dt
-    state.tip_speed_max[e] = 0.0
+    state.drift[e] = state.drift[e] + state.speed_max[e] * p.dt
+    state.speed_max[e] = 0.0  # the free nodes' maximum of this substep starts afresh
 
 
 @wp.kernel
@@ -1299,15 +1301,19 @@ def init_forces_parallel(model: Model, state: State, p: Params):
         n = model.free_nodes[k]
         state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
         state.damp[e, n] = model.node_damp[n]
-        state.stiff[e, n] = model.node_kbend[n]
+        if p.mass_scale > 0.0:
+            state.stiff[e, n] = model.node_kbend[n]
 
 
 @wp.kernel
-def triangles_parallel(model: Model, state: State, fab: Fabric):
+def triangles_parallel(model: Model, state: State, p: Params, fab: Fabric):
     e, k = wp.tid()
     if state.status[e] == 0:
+        want_stiff = int(0)
+        if p.mass_scale > 0.0:
+            want_stiff = 1
         accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, state.x,
-                            state.v, state.f, state.stiff, fab)
+                            state.v, state.f, state.stiff, want_stiff, fab)
 
 
 @wp.kernel
@@ -1449,7 +1455,7 @@ def membrane_forces_kernel(idx: wp.array(dtype=wp.vec3i), coef: wp.array(dtype=w
     solves and tests. One thread per environment."""
     e = wp.tid()
     for k in range(idx.shape[0]):
-        accumulate_triangle(e, k, idx, coef, area, x, v, f, stiff, fab)
+        accumulate_triangle(e, k, idx, coef, area, x, v, f, stiff, 1, fab)
     if bending_stiffness > 0.0:
         for k in range(bend_nodes.shape[0]):
             accumulate_bending(e, k, bend_nodes, bend_w, bend_c, x, f, bending_stiffness)

@@ -383,7 +383,6 @@ class MembraneArraySim(Array):
         s.substep = wp.zeros(E, dtype=wp.int32, device=dev)
         s.drift = wp.zeros(E, dtype=float, device=dev)
         s.speed_max = wp.zeros(E, dtype=float, device=dev)
-        s.tip_speed_max = wp.zeros(E, dtype=float, device=dev)
         s.obj_speed_max = wp.zeros(E, dtype=float, device=dev)
         s.since_rebuild = wp.zeros(E, dtype=wp.int32, device=dev)
         s.rebuilds = wp.zeros(E, dtype=wp.int32, device=dev)
@@ -596,7 +595,7 @@ class MembraneArraySim(Array):
             wp.launch(K.init_forces_parallel, dim=(E, m.free_nodes.shape[0]), inputs=[m, s, p],
                       device=dev)
             wp.launch(K.triangles_parallel, dim=(E, m.active_tri.shape[0]),
-                      inputs=[m, s, self._fabric_struct], device=dev)
+                      inputs=[m, s, p, self._fabric_struct], device=dev)
             if self.fabric.bending_stiffness > 0 and (m.bend_col.shape[0]
                                                       or m.bend_tcol.shape[0]):
                 wp.launch(K.bending_parallel, dim=(E, m.free_nodes.shape[0]), inputs=[m, s, p],

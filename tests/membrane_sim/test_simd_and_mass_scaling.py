@@ -19,7 +19,7 @@ def _scalar_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(d
     e = wp.tid()
     for k in range(model.act_idx.shape[0]):
         K.accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area, x, v, f,
-                              stiff, fab)
+                              stiff, 1, fab)
 
 
 @wp.kernel
