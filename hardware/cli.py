@@ -48,7 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     wave.add_argument("--length", type=float, default=0.006,
                       help="stroke length along the heading, peak to peak (m)")
     wave.add_argument("--wavelength", type=float, default=0.15, help="wavelength (m)")
-    wave.add_argument("--heading", type=float, default=0.0, help="wave heading (rad)")
+    wave.add_argument("--heading", type=float, default=0.0,
+                      help="wave heading (degrees from the array x axis, as in waves field "
+                           "and waves sim)")
     wave.add_argument("--frequency", type=float, default=0.5, help="stroke frequency (Hz)")
     wave.add_argument("--duration", type=float, default=4.0, help="run time (s)")
     wave.add_argument("--rate", type=float, default=5.0, help="control rate (Hz)")
@@ -243,7 +245,8 @@ def _wave(args, geometry, board_map, paths) -> int:
         print("--rate (Hz) and --duration (s) must be > 0", file=sys.stderr)
         return 2
     disp, source = wave_displacement(geometry, height=args.height, length=args.length,
-                                     wavelength=args.wavelength, heading=args.heading,
+                                     wavelength=args.wavelength,
+                                     heading=float(np.radians(args.heading)),
                                      frequency=args.frequency)
     period = 1.0 / args.rate
     with _connect(geometry, board_map, paths) as array:

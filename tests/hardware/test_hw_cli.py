@@ -73,3 +73,23 @@ def test_emulate_serves_boards_to_another_program():
         finally:
             if proc.poll() is None:
                 os.kill(proc.pid, signal.SIGKILL)
+
+
+def test_wave_heading_is_in_degrees_like_the_other_clis(monkeypatch, capsys):
+    """`waves hardware wave --heading 90` runs the wave along +y (pi/2 rad), as
+    `waves field --heading 90` does."""
+    import numpy as np
+
+    from hardware import cli as hw_cli
+
+    seen = {}
+    real = hw_cli.wave_displacement
+
+    def spy(geometry, **kw):
+        seen.update(kw)
+        return real(geometry, **kw)
+
+    monkeypatch.setattr(hw_cli, "wave_displacement", spy)
+    assert waves(["hardware", "--emulate", "wave", "--heading", "90", "--duration", "0.4",
+                  "--rate", "5"]) == 0
+    assert seen["heading"] == pytest.approx(np.pi / 2)
