@@ -28,6 +28,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "run the membrane simulator demo (standard scene, travelling wave)",
     ),
     "field": ("control.field_cli", "apply a field or primitive to the simulator"),
+    "tune-primitive": (
+        "control.tune_cli",
+        "retune a cell primitive's offset table in the simulator (compass search)",
+    ),
     "hardware": (
         "hardware.cli",
         "drive the real array (or 16 emulated boards) and track objects",

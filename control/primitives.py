@@ -69,27 +69,31 @@ The mapping is checked independently in ``tests/control/test_primitives.py``: De
 vertex k of C_0, C_3 is two edge steps round it through the intermediate cell M =
 (Delta_0, Delta_3, Delta_5), |a| = d between the centroids, c_hat points at Delta_0 and the
 mirror variant is the reflection in the line from Delta_0 through C_0's centroid. On the
-production mesh (d/2 = 21.65 mm) the transfer fails at the simulator's assumed friction
-mu = 0.4 (0/60, every failure ending in M) because of the shape M takes: Delta_0 and
-Delta_3 at -10 mm and Delta_5 at -20 mm make it fall toward Delta_5, the corridor's far
-corner, not toward C_3. Measured on the unloaded surface of the admissible pose, M's
-slope at its centroid is 0.13-0.17, pointing 64-74 deg away from the M -> C_3 direction
-(0.04-0.07 toward C_3), while C_0 -> M falls at ~0.35 on average: the cube leaves C_0 at
-up to ~190 mm/s, runs into M and stops, since no slope along the turn exceeds mu.
-Sensitivity: dome caps off, slower servos (tau = 0.2 s instead of 0.05 s) and a 6 s hold
-change nothing; the literal table (span-projected to rho = 0.60) never leaves C_0;
-mu = 0.3 gives 0/60 and mu = 0.2 14/60 with the rest flung on past C_3 (no friction gives
-a reliable transfer, and the paper gives no coefficient). The mesh changes the failure,
-not the outcome: at d/4 M's slope is 0.19-0.21 (0.11-0.13 toward C_3) and the cube no
-longer stops in M, but it crosses C_3 in under 0.1 s and runs on, ending perched on
-Delta_6's dome cap (the lowest tip of C_3), beside Delta_5 or off the array:
-``bench_cell_primitives.py --divisor 4`` gives 7/60 at its 0.1 s polls (35/60 seen with
-0.05 s polls; d/8 matches d/4 on the test cell, 4/6 each, d/2 0/6).
-Neither the stall nor the pass-through is a mapping or contact bug: Table II's heights
-give the turn no slope above mu and C_3 no basin that holds the cube. Nor is it the span
-limit: the table as printed, sent without any projection (spans up to 81.8 mm, 140 %
-fabric strain), also moves 0/30 cubes into C_3. Larger cubes, which span the corridor,
-do better: ``--sizes 0.015 0.025 0.04`` gives P2 0/60, 0/60, 34/60 (P0, P1 30/30 each).
+production mesh (d/2 = 21.65 mm) Table II's P2 as printed fails at the simulator's
+assumed friction mu = 0.4 (0/60, every failure ending in M) because of the shape M takes:
+Delta_0 and Delta_3 at -10 mm and Delta_5 at -20 mm make it fall toward Delta_5, the
+corridor's far corner, not toward C_3. Measured on the unloaded surface of the admissible
+pose, M's slope at its centroid is 0.13-0.17, pointing 64-74 deg away from the M -> C_3
+direction (0.04-0.07 toward C_3), while C_0 -> M falls at ~0.35 on average: the cube
+leaves C_0 at up to ~190 mm/s, runs into M and stops, since no slope along the turn
+exceeds mu. Sensitivity: dome caps off, slower servos (tau = 0.2 s instead of 0.05 s) and
+a 6 s hold change nothing; the literal table (span-projected to rho = 0.60) never leaves
+C_0; mu = 0.3 gives 0/60 and mu = 0.2 14/60 with the rest flung on past C_3. At d/4 the
+cube no longer stops in M but crosses C_3 and runs on (7/60). Not the span limit either:
+the table as printed, sent without any projection (spans up to 81.8 mm), also moves 0/30
+cubes into C_3. Larger cubes, which span the corridor, do better: 25 mm 0/60, 40 mm 34/60.
+
+The simulator's table. The paper tuned each primitive once, on its hardware; our
+simulator is another platform, so P2 is tuned again for it the same way: ``waves
+tune-primitive`` (``control.tune_cli``, a compass search over the table's heights from
+Table II, scored by transfers over two cube sizes and two friction coefficients on
+other cells than the benchmark's) wrote ``assets/primitives_sim.toml``. It keeps every
+in-plane offset and P0, P1 as printed and changes two heights of P2: Delta_0 (the pivot)
+-10 -> -20 mm and Delta_3 -10 -> TBD mm, which tips M toward C_3 (the pivot becomes its low
+side) instead of toward Delta_5. ``CellPrimitives(geometry, table="sim")`` uses it (as do
+``waves field`` and the benchmark by default); ``table="paper"`` (the default of this
+class, for the hardware) keeps Table II. Measured with the benchmark's 10 start cells:
+TBD.
 
 Each row of ``assets/primitives.toml`` stores the neutral position of its delta in the
 primitive frame (units of d, from C_0's centroid); ``CellPrimitives`` maps a row to the
@@ -115,7 +119,9 @@ __all__ = [
     "CellPrimitives",
     "PrimitiveRow",
     "hold_until",
+    "PRIMITIVE_TABLES",
     "load_cell_primitives",
+    "primitive_table_path",
     "ring_cyclic",
     "ring_parabola",
     "ring_tilt",
@@ -220,11 +226,41 @@ class CellPrimitiveSpec:
         return np.array([r.offset for r in self.rows])
 
 
-def load_cell_primitives(path: str | Path | None = None) -> dict[str, CellPrimitiveSpec]:
-    """Read ``assets/primitives.toml`` (default) into ``{"P0": spec, ...}``."""
-    table, source = load_toml(asset_path("primitives.toml") if path is None else path)
+#: Named primitive tables in ``assets/``: "paper" is Table II as printed (tuned on the
+#: hardware); "sim" is the table retuned for the Warp simulator by ``waves tune-primitive``
+#: (it ``extends`` the paper table and overrides only the primitives it retuned).
+PRIMITIVE_TABLES = {"paper": "primitives.toml", "sim": "primitives_sim.toml"}
+
+
+def primitive_table_path(table: str) -> Path:
+    """The asset file of a named table (``PRIMITIVE_TABLES``)."""
+    if table not in PRIMITIVE_TABLES:
+        raise ValueError(f"unknown primitive table {table!r}; expected one of "
+                         f"{sorted(PRIMITIVE_TABLES)}")
+    return asset_path(PRIMITIVE_TABLES[table])
+
+
+def load_cell_primitives(path: str | Path | None = None, *, table: str = "paper",
+                         _seen: tuple[Path, ...] = ()) -> dict[str, CellPrimitiveSpec]:
+    """Read a primitive table into ``{"P0": spec, ...}``: ``path``, or the named asset
+    ``table`` ("paper", the default, is ``assets/primitives.toml``; "sim" its retuning).
+
+    A file may start with ``extends = "other.toml"`` (relative to its own folder): the
+    other file is read first and this file's sections replace its primitives of the same
+    key, so a retuned table stores only what it changed.
+    """
+    path = Path(primitive_table_path(table) if path is None else path)
+    table_data, source = load_toml(path)
     specs: dict[str, CellPrimitiveSpec] = {}
-    for key, section in table.items():
+    base = table_data.pop("extends", None)
+    if base is not None:
+        if not isinstance(base, str) or not base:
+            raise ConfigError(f"{source}: extends: expected a file name (str), got {base!r}")
+        base_path = (path.parent / base).resolve()
+        if base_path in _seen or base_path == path.resolve():
+            raise ConfigError(f"{source}: extends: {base!r} makes a cycle")
+        specs.update(load_cell_primitives(base_path, _seen=_seen + (path.resolve(),)))
+    for key, section in table_data.items():
         if not isinstance(section, dict):
             raise ConfigError(f"{source}: [{key}] must be a table")
         raw_rows = section.get("delta")
@@ -298,14 +334,21 @@ class CellPrimitives:
     once by its nearest admissible pose (least squares over the offsets, SLSQP, every span
     it touches <= ``span_limit``), solved on an interior placement and applied by
     symmetry; it keeps the heights and the far rows, and shrinks the in-plane spread
-    (e.g. P0's +-15 mm becomes +-11.5 mm). ``paper_specs`` keeps the literal table;
+    (e.g. P0's +-15 mm becomes +-11.5 mm). ``table_specs`` keeps the table as loaded;
     ``admissible=False`` uses it.
+
+    Tables. ``specs`` (a dict from ``load_cell_primitives``) or the named asset ``table``:
+    "paper" (default; Table II as printed, tuned on the hardware) or "sim" (P2 retuned for
+    the Warp simulator by ``waves tune-primitive``, P0 and P1 as the paper's; see
+    ``assets/primitives_sim.toml``).
     """
 
     def __init__(self, geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec] | None = None,
-                 *, admissible: bool = True, span_limit: float | None = None):
+                 *, table: str = "paper", admissible: bool = True,
+                 span_limit: float | None = None):
         self.geometry = geometry
-        self.paper_specs = load_cell_primitives() if specs is None else dict(specs)
+        self.table = table if specs is None else "custom"
+        self.table_specs = load_cell_primitives(table=table) if specs is None else dict(specs)
         self.span_limit = geometry.config.span_limit if span_limit is None else float(span_limit)
         self.admissible = bool(admissible)
         self.tips: dict[str, np.ndarray] = {}
@@ -313,7 +356,7 @@ class CellPrimitives:
         self.targets: dict[str, np.ndarray] = {}
         self.frames: dict[str, np.ndarray] = {}
         self.specs: dict[str, CellPrimitiveSpec] = {}
-        for key, spec in self.paper_specs.items():
+        for key, spec in self.table_specs.items():
             self._map(key, spec)
             if self.admissible:
                 spec = self._admissible_spec(key, spec)
