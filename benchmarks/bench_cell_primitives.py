@@ -13,13 +13,19 @@ other cube edges (the paper: reliable up to about 40 mm). All trials of a size r
 environments of one batched simulator. Last line: RESULT {"success_P0", "success_P1", "success_P2",
 "trials", ...} (fractions; trials = transfers of all three primitives at 15 mm).
 
+Two primitive tables run in the same sweep (``--tables``): "sim", the table the simulator
+uses (P2 retuned for it by ``waves tune-primitive``, on other start cells than these; P0
+and P1 are Table II's), and "paper", Table II as printed (only its P2 differs, so only P2
+runs again). The headline figures are the first table's; the paper's P2 is reported
+beside them under "paper".
+
 ``--friction`` overrides the simulator's (assumed) Coulomb coefficient for a sensitivity
 run; P2 depends on it (see ``control.primitives``). The P2 failures are also broken down
 by where the cube ended (still in C_0, in the intermediate cell between C_0 and C_3, or
 elsewhere).
 
     python benchmarks/bench_cell_primitives.py [--cells 10] [--timeout 2.5] [--sizes 0.015]
-        [--friction MU] [--literal]
+        [--friction MU] [--literal] [--tables sim paper]
 """
 
 from __future__ import annotations
@@ -41,12 +47,12 @@ def interior_cells(geometry: ArrayGeometry, prims: CellPrimitives) -> np.ndarray
 
 
 def run_size(geometry, prims, cells, size, *, timeout, poll, device, friction=None,
-             divisor=2):
-    """Success per primitive for a cube of edge ``size`` (m); the baseline holds the
-    neutral pose with one env per start cell and counts a transfer when that cube visits
-    the trial's target cell."""
+             divisor=2, keys=("P0", "P1", "P2")):
+    """Success per primitive (of ``keys``) for a cube of edge ``size`` (m); the baseline
+    holds the neutral pose with one env per start cell and counts a transfer when that
+    cube visits the trial's target cell."""
     trials = [(key, int(c), slot, variant, target) for c in cells
-              for key, slot, variant, target in prims.moves(int(c))]
+              for key, slot, variant, target in prims.moves(int(c)) if key in keys]
     n, n_base = len(trials), len(cells)
     disp = np.concatenate([
         np.stack([prims.get(k, c, s, v).displacement(geometry) for k, c, s, v, _ in trials]),
@@ -79,9 +85,9 @@ def run_size(geometry, prims, cells, size, *, timeout, poll, device, friction=No
     ok = ok[:n]
     base_index = {int(c): b for b, c in enumerate(cells)}
     base = np.array([t in visited[base_index[c]] for _, c, _, _, t in trials])
-    keys = np.array([k for k, *_ in trials])
-    out = {key: (float(ok[keys == key].mean()), float(base[keys == key].mean()),
-                 int(np.sum(keys == key))) for key in ("P0", "P1", "P2")}
+    names = np.array([k for k, *_ in trials])
+    out = {key: (float(ok[names == key].mean()), float(base[names == key].mean()),
+                 int(np.sum(names == key))) for key in keys}
     # Where the failed P2 transfers ended (held pose, cells of the neutral lattice): still
     # in C_0, in the intermediate cell (Delta_0, Delta_3, Delta_5) between C_0 and C_3,
     # or elsewhere (past the corridor edge Delta_3-Delta_5, or lost).
@@ -114,47 +120,69 @@ def main(argv=None) -> int:
     p.add_argument("--divisor", type=int, default=2,
                    help="membrane mesh: nodes per lattice pitch d (integer; 2 = d/2 = 21.65 mm, "
                         "the production mesh)")
+    p.add_argument("--tables", nargs="+", choices=("sim", "paper"), default=["sim", "paper"],
+                   help="primitive tables to run; the first gives the RESULT's headline "
+                        "figures, later ones run only the primitives that differ from it "
+                        "(default: sim, then paper)")
     p.add_argument("--literal", action="store_true",
                    help="use Table II as printed (projected by rho) instead of the nearest "
                         "span-admissible poses")
     args = p.parse_args(argv)
 
     geometry = ArrayGeometry.default()
-    prims = CellPrimitives(geometry, admissible=not args.literal)
-    pool = interior_cells(geometry, prims)
+    tables = list(dict.fromkeys(args.tables))
+    prims = {t: CellPrimitives(geometry, table=t, admissible=not args.literal) for t in tables}
+    pool = interior_cells(geometry, prims[tables[0]])
     rng = np.random.default_rng(args.seed)
     n_cells = min(max(args.cells, 1), len(pool))
     cells = np.sort(rng.choice(pool, size=n_cells, replace=False))
     print(f"{n_cells} start cells {cells.tolist()} of {len(pool)} interior; "
           f"12 transfers each; timeout {args.timeout:g} s")
+    all_keys = ("P0", "P1", "P2")
     results, failed_where = {}, {}
-    for size in args.sizes:
-        t0 = time.perf_counter()
-        res, where = run_size(geometry, prims, cells, size, timeout=args.timeout,
-                              poll=args.poll, device=args.device, friction=args.friction,
-                              divisor=args.divisor)
-        results[size] = res
-        failed_where[size] = where
-        print(f"cube {size * 1e3:.0f} mm ({time.perf_counter() - t0:.1f} s wall):")
-        for key, (rate, base, count) in res.items():
-            print(f"  {key}: success {rate:.2f} over {count} trials; neutral-pose baseline "
-                  f"{base:.2f}; gain {rate - base:+.2f}")
-        print(f"  P2 failures ended in: {failed_where[size]}")
-    first = results[args.sizes[0]]
-    result = {f"success_{k}": round(first[k][0], 3) for k in ("P0", "P1", "P2")}
-    result["trials"] = int(sum(first[k][2] for k in ("P0", "P1", "P2")))
-    result["trials_per_primitive"] = {k: first[k][2] for k in ("P0", "P1", "P2")}
-    result["baseline_neutral"] = {k: round(first[k][1], 3) for k in ("P0", "P1", "P2")}
-    result["P2_failures_end_in"] = failed_where[args.sizes[0]]
+    for table in tables:
+        # Later tables run only the primitives whose offsets differ from the first's.
+        keys = [k for k in all_keys if table == tables[0] or not np.array_equal(
+            prims[table].table_specs[k].offsets, prims[tables[0]].table_specs[k].offsets)]
+        if not keys:
+            continue
+        for size in args.sizes:
+            t0 = time.perf_counter()
+            res, where = run_size(geometry, prims[table], cells, size, timeout=args.timeout,
+                                  poll=args.poll, device=args.device, friction=args.friction,
+                                  divisor=args.divisor, keys=keys)
+            results[table, size] = res
+            failed_where[table, size] = where
+            print(f"{table} table, cube {size * 1e3:.0f} mm "
+                  f"({time.perf_counter() - t0:.1f} s wall):")
+            for key, (rate, base, count) in res.items():
+                print(f"  {key}: success {rate:.2f} over {count} trials; neutral-pose "
+                      f"baseline {base:.2f}; gain {rate - base:+.2f}")
+            if "P2" in res:
+                print(f"  P2 failures ended in: {where}")
+    first = results[tables[0], args.sizes[0]]
+    result = {f"success_{k}": round(first[k][0], 3) for k in all_keys}
+    result["trials"] = int(sum(first[k][2] for k in all_keys))
+    result["trials_per_primitive"] = {k: first[k][2] for k in all_keys}
+    result["baseline_neutral"] = {k: round(first[k][1], 3) for k in all_keys}
+    result["P2_failures_end_in"] = failed_where[tables[0], args.sizes[0]]
+    result["table"] = tables[0]
+    for table in tables[1:]:
+        if (table, args.sizes[0]) in results:
+            other = results[table, args.sizes[0]]
+            result[table] = {f"success_{k}": round(v[0], 3) for k, v in other.items()}
+            result[table]["P2_failures_end_in"] = failed_where[table, args.sizes[0]]
     result["mesh_divisor"] = args.divisor
     if args.friction is not None:
         result["friction"] = args.friction
     result["cube_mm"] = round(args.sizes[0] * 1e3, 1)
-    result["table"] = "literal" if args.literal else "admissible"
+    result["poses"] = "literal" if args.literal else "admissible"
     result["start_cells"] = int(n_cells)
     if len(args.sizes) > 1:
-        result["by_size_mm"] = {f"{s * 1e3:.0f}": {k: round(r[k][0], 3) for k in r}
-                                for s, r in results.items()}
+        result["by_size_mm"] = {
+            table: {f"{s * 1e3:.0f}": {k: round(v[0], 3) for k, v in results[table, s].items()}
+                    for s in args.sizes if (table, s) in results}
+            for table in tables}
     print("RESULT " + json.dumps(result))
     return 0
 

@@ -210,7 +210,7 @@ def build_field(args: argparse.Namespace, geometry: ArrayGeometry
         disp = field.displacement(geometry)
         return (lambda t: disp), text
     if mode in CELL:
-        prims = CellPrimitives(geometry)
+        prims = CellPrimitives(geometry, table=args.primitives)
         cell = int(geometry.cell_at(centre))
         if cell < 0:
             raise SystemExit(f"--centre {centre} m is not inside a cell")
@@ -225,7 +225,7 @@ def build_field(args: argparse.Namespace, geometry: ArrayGeometry
             raise SystemExit(f"{mode} has no target from cell {cell}")
         disp = best.displacement(geometry, scale=amp)
         return (lambda t: disp), (f"{mode} from cell {cell} to cell {best.target_cell} "
-                                  f"(scale {amp:g})")
+                                  f"({args.primitives} table, scale {amp:g})")
     raise SystemExit(f"unknown --mode {mode!r}")
 
 
@@ -261,6 +261,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wave/gait stroke frequency (Hz, default 1)")
     p.add_argument("--ramp", type=float, default=0.5,
                    help="wave/gait amplitude ramp-in time (s, default 0.5)")
+    p.add_argument("--primitives", choices=("sim", "paper"), default="sim",
+                   help="cell primitive table for P0-P2: 'sim' (P2 retuned for this "
+                        "simulator, assets/primitives_sim.toml) or 'paper' (Table II as printed)")
     p.add_argument("--ring", type=int, default=1,
                    help="ring order n of ring primitives (count, default 1)")
     p.add_argument("--duration", type=float, default=3.0,

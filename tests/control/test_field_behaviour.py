@@ -105,14 +105,14 @@ def _primitive_trials(prims: CellPrimitives, cells) -> list[tuple[str, int, int,
     return trials
 
 
-@pytest.fixture(scope="module")
-def cell_transfers():
-    """From one interior cell: every primitive at every heading (P0 x3, P1 x3, P2 x6), a
-    15 mm cube at C_0's centroid, each pose held until the cube is in the target cell."""
-    prims = CellPrimitives(GEOMETRY)
+def _transfer_rates(table: str, keys=("P0", "P1", "P2")) -> dict[str, float]:
+    """From one interior cell: every primitive of ``keys`` at every heading (P0 x3, P1 x3,
+    P2 x6) with the primitive table ``table``, a 15 mm cube at C_0's centroid, each pose
+    held until the cube is in the target cell."""
+    prims = CellPrimitives(GEOMETRY, table=table)
     cell = int(GEOMETRY.cell_at(CENTRE + [0.0, 0.005]))
-    trials = _primitive_trials(prims, [cell])
-    assert len(trials) == 12
+    trials = [t for t in _primitive_trials(prims, [cell]) if t[0] in keys]
+    assert len(trials) == sum({"P0": 3, "P1": 3, "P2": 6}[k] for k in keys)
     targets = np.array([prims.get(k, c, s, v).target_cell for k, c, s, v in trials])
     disp = np.stack([prims.get(k, c, s, v).displacement(GEOMETRY) for k, c, s, v in trials])
     cube = make_object("cube", 0.015)
@@ -121,10 +121,22 @@ def cell_transfers():
     ok, _ = hold_until(sim, sim.neutral_targets() + disp,
                        lambda o: (GEOMETRY.cell_at(o.position[:, 0, :2]) == targets)
                        & ~o.lost[:, 0], timeout=1.5, poll=0.05)
-    keys = np.array([k for k, _, _, _ in trials])
-    rates = {key: float(ok[keys == key].mean()) for key in ("P0", "P1", "P2")}
-    print("cell transfer success", rates)
+    names = np.array([k for k, _, _, _ in trials])
+    rates = {key: float(ok[names == key].mean()) for key in keys}
+    print(f"cell transfer success ({table} table)", rates)
     return rates
+
+
+@pytest.fixture(scope="module")
+def cell_transfers():
+    """Paper Table II, every primitive (12 transfers from one cell)."""
+    return _transfer_rates("paper")
+
+
+@pytest.fixture(scope="module")
+def sim_deflect():
+    """The simulator's table (assets/primitives_sim.toml): its retuned P2 (6 transfers)."""
+    return _transfer_rates("sim", keys=("P2",))
 
 
 @pytest.mark.parametrize("key", ["P0", "P1"])
@@ -133,7 +145,9 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "P2 (deflect) does not reach C_3 on the production d/2 mesh at the assumed friction "
+    "Table II's P2 (deflect) as printed does not reach C_3 in this simulator (the retuned P2 "
+    "of assets/primitives_sim.toml does: test_retuned_deflect_moves_cube_into_target_cell). "
+    "On the production d/2 mesh at the assumed friction "
     "mu = 0.4 (benchmarks/bench_cell_primitives.py: 0/60 transfers of a 15 mm cube, all 60 "
     "ending in the intermediate cell M = (Delta_0, Delta_3, Delta_5); P0, P1 30/30). "
     "Measured cause: Table II's heights (Delta_0, Delta_3 -10, Delta_5 -20 mm) make M fall "
@@ -150,3 +164,9 @@ def test_cell_primitive_moves_cube_into_target_cell(cell_transfers, key):
     "cube feels the whole corridor: 25 mm 0/60, 40 mm 34/60 (bench --sizes)."))
 def test_cell_primitive_deflect_moves_cube_into_target_cell(cell_transfers):
     assert cell_transfers["P2"] > 0.5, cell_transfers
+
+
+def test_retuned_deflect_moves_cube_into_target_cell(sim_deflect):
+    """P2 of the simulator's table (Table II's in-plane offsets, heights retuned by
+    ``waves tune-primitive`` on other cells than this one) turns the cube into C_3."""
+    assert sim_deflect["P2"] > 0.5, sim_deflect
