@@ -88,12 +88,14 @@ simulator is another platform, so P2 is tuned again for it the same way: ``waves
 tune-primitive`` (``control.tune_cli``, a compass search over the table's heights from
 Table II, scored by transfers over two cube sizes and two friction coefficients on
 other cells than the benchmark's) wrote ``assets/primitives_sim.toml``. It keeps every
-in-plane offset and P0, P1 as printed and changes two heights of P2: Delta_0 (the pivot)
--10 -> -20 mm and Delta_3 -10 -> TBD mm, which tips M toward C_3 (the pivot becomes its low
-side) instead of toward Delta_5. ``CellPrimitives(geometry, table="sim")`` uses it (as do
-``waves field`` and the benchmark by default); ``table="paper"`` (the default of this
-class, for the hardware) keeps Table II. Measured with the benchmark's 10 start cells:
-TBD.
+in-plane offset and P0, P1 as printed and changes three heights of P2: Delta_1 (the rear
+vertex) +15 -> +20 mm, Delta_3 -10 -> 0 mm and Delta_0 (the pivot) -10 -> -20 mm, which
+tips M toward C_3 (Delta_3 becomes its high corner, the pivot its low side) instead of
+toward Delta_5. ``CellPrimitives(geometry, table="sim")`` uses it (as do ``waves field``
+and the benchmark by default); ``table="paper"`` (the default of this class, for the
+hardware) keeps Table II. Measured on the benchmark's 10 start cells (none of them tuned
+on), every heading: 60/60 transfers at 15 mm, 60/60 at 25 mm, 54/60 at 40 mm (the six
+failures end past C_3); 60/60 at 15 mm with mu = 0.3 and with mu = 0.5.
 
 Each row of ``assets/primitives.toml`` stores the neutral position of its delta in the
 primitive frame (units of d, from C_0's centroid); ``CellPrimitives`` maps a row to the
