@@ -120,6 +120,7 @@ __all__ = [
     "CellPrimitiveSpec",
     "CellPrimitives",
     "PrimitiveRow",
+    "hold_times",
     "hold_until",
     "PRIMITIVE_TABLES",
     "load_cell_primitives",
@@ -525,22 +526,38 @@ class CellPrimitives:
 
 
 # --- holding a pose until the tracker confirms ----------------------------------------
-def hold_until(array, tip_targets: np.ndarray, done: Callable[[object], np.ndarray], *,
+def hold_times(array, tip_targets: np.ndarray, done: Callable[[object], np.ndarray], *,
                timeout: float, poll: float = 0.2) -> tuple[np.ndarray, float]:
     """Command ``tip_targets (n_envs, n_tips, 3)`` m and hold them, checking every ``poll`` s
-    until ``done(array.read_objects()) -> (n_envs,) bool`` holds for every env or
-    ``timeout`` s pass (paper: "the pose is held until tracking confirms traversal").
+    until ``done(array.read_objects()) -> (n_envs,) bool`` has held for every env once or
+    ``timeout`` s pass.
 
-    ``array`` is a ``control.array.Array``. Returns ``(done (n_envs,), elapsed s)``.
+    Returns ``(times (n_envs,) s, elapsed s)``: when each env was first seen done (inf
+    where never). ``array`` is a ``control.array.Array``.
     """
     if not (np.isfinite(timeout) and timeout > 0 and np.isfinite(poll) and poll > 0):
         raise ValueError(f"timeout and poll must be > 0 (s), got {timeout}, {poll}")
     array.command(tip_targets)
     elapsed = 0.0
     ok = np.asarray(done(array.read_objects()), dtype=bool)
-    while not np.all(ok) and elapsed < timeout - 1e-12:
+    times = np.where(ok, 0.0, np.inf)
+    while not np.all(np.isfinite(times)) and elapsed < timeout - 1e-12:
         dt = min(poll, timeout - elapsed)
         array.wait(dt)
         elapsed += dt
-        ok = ok | np.asarray(done(array.read_objects()), dtype=bool)
-    return ok, elapsed
+        ok = np.asarray(done(array.read_objects()), dtype=bool)
+        times = np.where(np.isinf(times) & ok, elapsed, times)
+    return times, elapsed
+
+
+def hold_until(array, tip_targets: np.ndarray, done: Callable[[object], np.ndarray], *,
+               timeout: float, poll: float = 0.2) -> tuple[np.ndarray, float]:
+    """Command ``tip_targets (n_envs, n_tips, 3)`` m and hold them, checking every ``poll`` s
+    until ``done(array.read_objects()) -> (n_envs,) bool`` holds for every env or
+    ``timeout`` s pass (paper: "the pose is held until tracking confirms traversal").
+
+    ``array`` is a ``control.array.Array``. Returns ``(done (n_envs,), elapsed s)``: an
+    env counts as done once it was seen done (``hold_times`` gives when).
+    """
+    times, elapsed = hold_times(array, tip_targets, done, timeout=timeout, poll=poll)
+    return np.isfinite(times), elapsed

@@ -53,6 +53,7 @@ from control.primitives import (
     CellPrimitives,
     CellPrimitiveSpec,
     PrimitiveRow,
+    hold_times,
     load_cell_primitives,
     primitive_table_path,
 )
@@ -192,15 +193,8 @@ def evaluate_tables(geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec]
     def done(objects):
         return (geometry.cell_at(objects.position[:, 0, :2]) == targets) & ~objects.lost[:, 0]
 
-    # hold_until's loop, keeping when each env first reached its target.
-    sim.command(sim.neutral_targets() + disp)
-    reached = np.full(len(disp), np.inf)
-    elapsed = 0.0
-    while elapsed < timeout - 1e-12 and not np.all(np.isfinite(reached)):
-        dt = min(poll, timeout - elapsed)
-        sim.wait(dt)
-        elapsed += dt
-        reached = np.where(np.isinf(reached) & done(sim.read_objects()), elapsed, reached)
+    reached, _ = hold_times(sim, sim.neutral_targets() + disp, done, timeout=timeout,
+                            poll=poll)
     ok = np.isfinite(reached)
     slowness = np.where(ok, reached / timeout, 1.0)
     final = sim.read_objects().position[:, 0, :2]

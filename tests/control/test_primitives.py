@@ -11,6 +11,7 @@ from control.kinematics import ArrayGeometry, load_array_config
 from control.projection import SpanProjection
 from control.primitives import (
     CellPrimitives,
+    hold_times,
     hold_until,
     load_cell_primitives,
     ring_cyclic,
@@ -322,6 +323,17 @@ def test_hold_until_confirms_or_times_out():
     ok, elapsed = hold_until(arr, targets, lambda o: o.position[:, 0, 0] >= 0.03,
                              timeout=0.2, poll=0.05)
     assert ok.tolist() == [False, True] and elapsed == pytest.approx(0.2)
+
+
+def test_hold_times_gives_when_each_env_was_first_seen_done():
+    arr = _ScriptedArray(n_envs=3)  # envs move 10, 20, 30 mm per 0.1 s
+    times, elapsed = hold_times(arr, arr.neutral_targets(),
+                                lambda o: o.position[:, 0, 0] >= 0.02, timeout=1.0, poll=0.05)
+    np.testing.assert_allclose(times, [0.2, 0.1, 0.1])  # polled: 0.067 s is seen at 0.1 s
+    assert elapsed == pytest.approx(0.2)
+    times, _ = hold_times(_ScriptedArray(), arr.neutral_targets(),
+                          lambda o: o.position[:, 0, 0] >= 0.03, timeout=0.2, poll=0.05)
+    assert times[0] == np.inf and times[1] == pytest.approx(0.15)
 
 
 def test_play_records_trajectory():
