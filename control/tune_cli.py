@@ -285,6 +285,14 @@ def run(args: argparse.Namespace) -> int:
     unknown = set(rows) - set(spec.labels)
     if unknown:
         raise SystemExit(f"--rows: {sorted(unknown)} not in {key}'s table {list(spec.labels)}")
+    frictions = [float(f) for f in args.friction]
+    if not frictions or any(not (np.isfinite(f) and f >= 0) for f in frictions):
+        raise SystemExit(f"--friction values must be >= 0, got {args.friction}")
+
+    sizes = [float(v) for v in args.size]
+    if not sizes or any(not (np.isfinite(v) and v > 0) for v in sizes):
+        raise SystemExit(f"--size values must be > 0 (m), got {args.size}")
+
     free = np.zeros(x0.shape, bool)
     for r, label in enumerate(spec.labels):
         if label in rows:
@@ -297,14 +305,6 @@ def run(args: argparse.Namespace) -> int:
           f"free: rows {rows}, axes {''.join(axes)}")
     t0 = time.perf_counter()
 
-    frictions = [float(f) for f in args.friction]
-    if not frictions or any(not (np.isfinite(f) and f >= 0) for f in frictions):
-        raise SystemExit(f"--friction values must be >= 0, got {args.friction}")
-
-    sizes = [float(v) for v in args.size]
-    if not sizes or any(not (np.isfinite(v) and v > 0) for v in sizes):
-        raise SystemExit(f"--size values must be > 0 (m), got {args.size}")
-
     def evaluate(tables: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         runs = [evaluate_tables(geometry, start, key, tables, cells, size=size,
                                 timeout=args.timeout, poll=args.poll, friction=f,
@@ -312,9 +312,13 @@ def run(args: argparse.Namespace) -> int:
                 for f in frictions for size in sizes]
         return tuple(np.mean([r[i] for r in runs], axis=0) for i in range(3))
 
+    measured: dict[bytes, tuple[float, float]] = {}  # table -> (success, slowness)
+
     def score(flat: np.ndarray) -> np.ndarray:
         tables = flat.reshape(-1, *x0.shape)
         success, miss, slowness = evaluate(tables)
+        for row, s_, w in zip(flat, success, slowness, strict=True):
+            measured[row.tobytes()] = (float(s_), float(w))
         change_mm2 = np.sum(((tables - paper[key].offsets) * 1e3) ** 2, axis=(1, 2))
         for t, s, w in zip(tables, success, slowness, strict=True):
             print(f"  {s:.2f} success, {w * args.timeout:.2f} s mean time  "
@@ -328,14 +332,14 @@ def run(args: argparse.Namespace) -> int:
                             names=[f"{label} {a}" for label in spec.labels for a in AXES])
     tuned = result.x.reshape(x0.shape)
     best = _with_offsets(start, key, np.round(tuned, 6))
-    success, _, slowness = evaluate(tuned[None])
+    success, slowness = measured[result.x.tobytes()]
     wall = time.perf_counter() - t0
     changes = [f"{label} {AXES[j]} {1e3 * paper[key].offsets[r, j]:+.1f} -> "
                f"{1e3 * tuned[r, j]:+.1f} mm"
                for r, label in enumerate(spec.labels) for j in range(3)
                if abs(tuned[r, j] - paper[key].offsets[r, j]) > 1e-9]
-    print(f"tuned {key}: success {success[0]:.2f} (mean time "
-          f"{slowness[0] * args.timeout:.2f} s) on the tuning cells after "
+    print(f"tuned {key}: success {success:.2f} (mean time "
+          f"{slowness * args.timeout:.2f} s) on the tuning cells after "
           f"{result.evaluations} evaluations ({wall:.0f} s); changes from Table II: "
           f"{changes or 'none'}")
 
@@ -360,8 +364,8 @@ def run(args: argparse.Namespace) -> int:
         f"change {args.change_weight:g}/mm^2, cells {cells.tolist()} "
         f"(seed {args.seed}), mesh d/{args.divisor}; score averaged over cubes "
         f"{[round(v * 1e3, 1) for v in sizes]} mm x friction {frictions}.",
-        f"  Success on the tuning cells {success[0]:.2f}, mean time to the transfer "
-        f"{slowness[0] * args.timeout:.2f} s; changes from Table II: "
+        f"  Success on the tuning cells {success:.2f}, mean time to the transfer "
+        f"{slowness * args.timeout:.2f} s; changes from Table II: "
         f"{'; '.join(changes) or 'none'}.",
     ]
     for line in result.history:

@@ -122,3 +122,21 @@ def test_evaluate_tables_scores_a_working_and_a_neutral_table_in_one_batch():
     assert success.tolist() == [1.0, 0.0]
     assert miss[0] == 0.0 and miss[1] == pytest.approx(1 / (2 * np.sqrt(3)), abs=0.03)
     assert slowness[0] < 0.8 and slowness[1] == 1.0
+
+
+def test_waves_tune_primitive_writes_a_loadable_table(tmp_path, capsys):
+    """A one-round search over one height: the written file loads, extends Table II and
+    differs from it at most in the searched coordinate."""
+    from control.cli import main as waves
+
+    out = tmp_path / "tuned.toml"
+    assert waves(["tune-primitive", "--primitive", "P2", "--rows", "Delta_3", "--cells", "1",
+                  "--size", "0.015", "--friction", "0.4", "--step", "0.02", "--min-step",
+                  "0.02", "--max-rounds", "1", "--timeout", "0.4", "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    paper, got = load_cell_primitives(), load_cell_primitives(out)
+    for key in ("P0", "P1"):
+        np.testing.assert_array_equal(got[key].offsets, paper[key].offsets)
+    diff = np.abs(got["P2"].offsets - paper["P2"].offsets) > 1e-9
+    assert not diff[[0, 2, 3, 4]].any() and not diff[1, :2].any()
+    assert "Written by `waves tune-primitive`" in out.read_text()
