@@ -41,11 +41,6 @@ from control.kinematics import ArrayGeometry
 from control.primitives import CellPrimitives, hold_until
 
 
-def interior_cells(geometry: ArrayGeometry, prims: CellPrimitives) -> np.ndarray:
-    """Cells from which all 12 transfers exist."""
-    return np.array([c for c in range(geometry.n_cells) if len(prims.moves(c)) == 12])
-
-
 def run_size(geometry, prims, cells, size, *, timeout, poll, device, friction=None,
              divisor=2, keys=("P0", "P1", "P2")):
     """Success per primitive (of ``keys``) for a cube of edge ``size`` (m); the baseline
@@ -132,7 +127,7 @@ def main(argv=None) -> int:
     geometry = ArrayGeometry.default()
     tables = list(dict.fromkeys(args.tables))
     prims = {t: CellPrimitives(geometry, table=t, admissible=not args.literal) for t in tables}
-    pool = interior_cells(geometry, prims[tables[0]])
+    pool = prims[tables[0]].interior_cells()
     rng = np.random.default_rng(args.seed)
     n_cells = min(max(args.cells, 1), len(pool))
     cells = np.sort(rng.choice(pool, size=n_cells, replace=False))

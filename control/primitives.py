@@ -495,6 +495,12 @@ class CellPrimitives:
                 out.append((key, slot, variant, int(t[index])))
         return out
 
+    def interior_cells(self) -> np.ndarray:
+        """Cells from which every primitive has all its headings (all targets exist)."""
+        full = sum(int(np.prod(t.shape[1:])) for t in self.targets.values())
+        return np.array([c for c in range(self.geometry.n_cells)
+                         if len(self.moves(c)) == full], dtype=int)
+
     def for_transfer(self, source_cell: int, target_cell: int, *, key: str | None = None
                      ) -> CellPrimitive:
         """The primitive (of kind ``key``, or the first that fits in P0, P1, P2 order) that

@@ -146,11 +146,6 @@ def _with_offsets(specs: dict[str, CellPrimitiveSpec], key: str, offsets: np.nda
     return out
 
 
-def interior_cells(geometry: ArrayGeometry, prims: CellPrimitives) -> np.ndarray:
-    """Cells from which every primitive has all its headings (12 transfers)."""
-    return np.array([c for c in range(geometry.n_cells) if len(prims.moves(c)) == 12], int)
-
-
 def evaluate_tables(geometry: ArrayGeometry, specs: dict[str, CellPrimitiveSpec], key: str,
                     tables: np.ndarray, cells, *, size: float = 0.015, timeout: float = 2.5,
                     poll: float = 0.1, friction: float | None = None, divisor: int = 2,
@@ -297,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
     for r, label in enumerate(spec.labels):
         if label in rows:
             free[r, [AXES.index(a) for a in axes]] = True
-    pool = interior_cells(geometry, CellPrimitives(geometry, start))
+    pool = CellPrimitives(geometry, start).interior_cells()
     rng = np.random.default_rng(args.seed)
     cells = np.sort(rng.choice(pool, size=min(max(args.cells, 1), len(pool)), replace=False))
     print(f"tuning {key} ({spec.name}) from the {args.start} table on cells {cells.tolist()}, "

@@ -352,3 +352,10 @@ def test_play_records_trajectory():
     np.testing.assert_allclose(traj.displacement[:, 0, 0], [0.05, 0.10])
     np.testing.assert_allclose(traj.speed()[:, 0], [0.1, 0.2])
     np.testing.assert_allclose(traj.heading(), 0.0)
+
+
+def test_interior_cells_have_every_heading_of_every_primitive():
+    inside = set(ADMISSIBLE.interior_cells().tolist())
+    assert inside and len(inside) < GEOMETRY.n_cells
+    for cell in range(GEOMETRY.n_cells):
+        assert (len(ADMISSIBLE.moves(cell)) == 12) == (cell in inside)

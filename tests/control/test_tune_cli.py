@@ -112,10 +112,10 @@ def test_evaluate_tables_scores_a_working_and_a_neutral_table_in_one_batch():
     """P0 as printed moves the cube (success 1, quick); an all-zero table leaves it in C_0
     (success 0, slowness 1, a miss of one edge-neighbour centroid step: d / sqrt(3) over
     2 d = 0.289)."""
-    from control.tune_cli import evaluate_tables, interior_cells
+    from control.tune_cli import evaluate_tables
 
     specs = load_cell_primitives()
-    cell = int(interior_cells(GEOMETRY, CellPrimitives(GEOMETRY))[0])
+    cell = int(CellPrimitives(GEOMETRY).interior_cells()[0])
     tables = np.stack([specs["P0"].offsets, np.zeros_like(specs["P0"].offsets)])
     success, miss, slowness = evaluate_tables(GEOMETRY, specs, "P0", tables, [cell],
                                               timeout=1.0, poll=0.05)
