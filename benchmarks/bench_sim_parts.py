@@ -34,13 +34,16 @@ import warp as wp  # noqa: E402
 from membrane_sim import kernels as K  # noqa: E402
 from membrane_sim.cli import standard_scene, travelling_wave  # noqa: E402
 
+# the parts compile like the simulator's own module
+wp.set_module_options({"cpu_compiler_flags": K.CPU_COMPILER_FLAGS})
+
 
 @wp.kernel
 def _fabric(model: K.Model, state: K.State, fab: K.Fabric, reps: int):
     e = wp.tid()
     for _r in range(reps):
-        for g in range(model.tri8_node.shape[0]):
-            K.accumulate_triangles8(e, g, model, state.x, state.v, state.f, state.stiff, 0, fab)
+        K.accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.f, state.stiff,
+                             0, fab)
 
 
 @wp.kernel

@@ -71,6 +71,12 @@ import warp as wp
 wp.config.quiet = True
 # No fast-math: the NaN guard relies on IEEE comparisons.
 wp.set_module_options({"enable_backward": False})
+# CPU: Warp's default flags cap LLVM's SLP vectoriser at recursion depth 4, which stops it
+# short of the long lane-wise expression trees of ``fabric_group8``; LLVM's own depth (12)
+# vectorises them (the fabric loop takes half the time). Ignored on CUDA.
+CPU_COMPILER_FLAGS = ("-march=native -mllvm=-inline-threshold=9000 "
+                      "-mllvm=-inline-cold-callsite-threshold=3000")
+wp.set_module_options({"cpu_compiler_flags": CPU_COMPILER_FLAGS})
 
 LANES = 8            # triangles per SIMD group in the fused CPU path
 vec8f = wp.types.vector(length=LANES, dtype=wp.float32)
@@ -174,6 +180,7 @@ class State:
     f: wp.array2d(dtype=wp.vec3)        # scratch force, N
     damp: wp.array2d(dtype=float)       # scratch diagonal damping, N s/m
     stiff: wp.array2d(dtype=float)      # scratch Gershgorin stiffness row bound, N/m
+    tri8_out: wp.array3d(dtype=vec8f)   # (E, n_groups, 9) scratch lane results (fused path)
     tips: wp.array2d(dtype=wp.vec3)     # (E, n_tips) m
     tip_vel: wp.array2d(dtype=wp.vec3)  # m/s
     targets: wp.array2d(dtype=wp.vec3)  # m
@@ -516,13 +523,19 @@ def lanes_positive(a: vec8f):
 
 
 @wp.func
-def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
-                          v: wp.array2d(dtype=wp.vec3), f: wp.array2d(dtype=wp.vec3),
-                          stiff: wp.array2d(dtype=float), want_stiff: int, fab: Fabric):
+def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
+                  v: wp.array2d(dtype=wp.vec3), out: wp.array3d(dtype=vec8f), want_stiff: int,
+                  fab: Fabric):
     """Orthotropic fabric forces of the LANES active triangles of group g: the equations
     of ``fabric_triangle_forces`` (kind 0) evaluated lane-wise on vec8 values so the
     compiler emits SIMD arithmetic (Warp's CPU kernels are otherwise scalar); the branches
-    there are selects here, with the same results. Padding lanes have zero area."""
+    there are selects here, with the same results. Padding lanes have zero area.
+
+    The results go to ``out[e, g]`` (forces on nodes 1 and 2 by component, then, with
+    ``want_stiff``, the three stiffness row bounds), not straight to the nodes: whole
+    vec8 stores are what LLVM's SLP vectoriser starts from, so storing them is what makes
+    the arithmetic above SIMD (2x faster than scattering lane by lane from registers);
+    ``scatter_group8`` then adds them to the nodes."""
     nn = model.tri8_node[g, 0]
     n1 = model.tri8_node[g, 1]
     n2 = model.tri8_node[g, 2]
@@ -630,12 +643,12 @@ def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.v
     g2x = wp.cw_mul(pax, m2a) + wp.cw_mul(pbx, m2b)
     g2y = wp.cw_mul(pay, m2a) + wp.cw_mul(pby, m2b)
     g2z = wp.cw_mul(paz, m2a) + wp.cw_mul(pbz, m2b)
-    for j in range(LANES):
-        q1 = wp.vec3(g1x[j], g1y[j], g1z[j])
-        q2 = wp.vec3(g2x[j], g2y[j], g2z[j])
-        f[e, n1[j]] = f[e, n1[j]] + q1
-        f[e, n2[j]] = f[e, n2[j]] + q2
-        f[e, nn[j]] = f[e, nn[j]] - (q1 + q2)
+    out[e, g, 0] = g1x
+    out[e, g, 1] = g1y
+    out[e, g, 2] = g1z
+    out[e, g, 3] = g2x
+    out[e, g, 4] = g2y
+    out[e, g, 5] = g2z
     if want_stiff != 0:
         # stiffness row bounds, as stiffness_rows with hv of fabric_triangle_forces
         ha = wp.cw_mul(lanes_positive(ea), vec8f(fab.warp_e0) + ea2 * (3.0 * fab.warp_k3))
@@ -659,10 +672,53 @@ def accumulate_triangles8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.v
         k0 = wp.cw_mul(wp.cw_mul(c0, sa) + wp.cw_mul(d0_, sb) + wp.cw_mul(r0, ss), area)
         k1 = wp.cw_mul(wp.cw_mul(c1, sa) + wp.cw_mul(d1_, sb) + wp.cw_mul(r1, ss), area)
         k2 = wp.cw_mul(wp.cw_mul(c2, sa) + wp.cw_mul(d2_, sb) + wp.cw_mul(r2, ss), area)
+        out[e, g, 6] = k0
+        out[e, g, 7] = k1
+        out[e, g, 8] = k2
+
+
+@wp.func
+def scatter_group8(e: int, g: int, model: Model, out: wp.array3d(dtype=vec8f),
+                   f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
+                   want_stiff: int):
+    """Add group g's stored lane results (``fabric_group8``) to its nodes: node 0 gets
+    minus the forces on nodes 1 and 2."""
+    nn = model.tri8_node[g, 0]
+    n1 = model.tri8_node[g, 1]
+    n2 = model.tri8_node[g, 2]
+    g1x = out[e, g, 0]
+    g1y = out[e, g, 1]
+    g1z = out[e, g, 2]
+    g2x = out[e, g, 3]
+    g2y = out[e, g, 4]
+    g2z = out[e, g, 5]
+    for j in range(LANES):
+        q1 = wp.vec3(g1x[j], g1y[j], g1z[j])
+        q2 = wp.vec3(g2x[j], g2y[j], g2z[j])
+        f[e, n1[j]] = f[e, n1[j]] + q1
+        f[e, n2[j]] = f[e, n2[j]] + q2
+        f[e, nn[j]] = f[e, nn[j]] - (q1 + q2)
+    if want_stiff != 0:
+        k0 = out[e, g, 6]
+        k1 = out[e, g, 7]
+        k2 = out[e, g, 8]
         for j in range(LANES):
             stiff[e, nn[j]] = stiff[e, nn[j]] + k0[j]
             stiff[e, n1[j]] = stiff[e, n1[j]] + k1[j]
             stiff[e, n2[j]] = stiff[e, n2[j]] + k2[j]
+
+
+@wp.func
+def accumulate_fabric8(e: int, model: Model, x: wp.array2d(dtype=wp.vec3),
+                       v: wp.array2d(dtype=wp.vec3), out: wp.array3d(dtype=vec8f),
+                       f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
+                       want_stiff: int, fab: Fabric):
+    """Orthotropic fabric forces (and, with ``want_stiff``, stiffness row bounds) of every
+    active triangle of env e into ``f`` (``stiff``): all groups computed, then scattered."""
+    for g in range(model.tri8_node.shape[0]):
+        fabric_group8(e, g, model, x, v, out, want_stiff, fab)
+    for g in range(model.tri8_node.shape[0]):
+        scatter_group8(e, g, model, out, f, stiff, want_stiff)
 
 
 @wp.func
@@ -1125,7 +1181,6 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     n_lock = model.lock_nodes.shape[0]
     n_free = model.free_nodes.shape[0]
     n_active = model.active_tri.shape[0]
-    n_groups = model.tri8_node.shape[0]
     want_stiff = int(0)
     if p.mass_scale > 0.0:
         want_stiff = 1
@@ -1168,9 +1223,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             if want_stiff != 0:
                 state.stiff[e, n] = model.node_kbend[n]
         if fab.kind == 0:
-            for g in range(n_groups):
-                accumulate_triangles8(e, g, model, state.x, state.v, state.f, state.stiff,
-                                      want_stiff, fab)
+            accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.f, state.stiff,
+                               want_stiff, fab)
         else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,

@@ -355,6 +355,8 @@ class MembraneArraySim(Array):
         s.f = wp.zeros((E, N), dtype=wp.vec3, device=dev)
         s.damp = wp.zeros((E, N), dtype=float, device=dev)
         s.stiff = wp.zeros((E, N), dtype=float, device=dev)
+        s.tri8_out = wp.zeros((E, m.tri8_node.shape[0] if self.fused else 0, 9),
+                              dtype=K.vec8f, device=dev)
         s.tips = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.tip_vel = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.targets = wp.zeros((E, T), dtype=wp.vec3, device=dev)

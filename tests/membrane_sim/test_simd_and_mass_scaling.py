@@ -24,10 +24,10 @@ def _scalar_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(d
 
 @wp.kernel
 def _simd_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
-                 f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float), fab: K.Fabric):
+                 f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float), fab: K.Fabric,
+                 out: wp.array3d(dtype=K.vec8f)):
     e = wp.tid()
-    for g in range(model.tri8_node.shape[0]):
-        K.accumulate_triangles8(e, g, model, x, v, f, stiff, 1, fab)
+    K.accumulate_fabric8(e, model, x, v, out, f, stiff, 1, fab)
 
 
 def _deformed(sim, rng):
@@ -55,7 +55,9 @@ def test_simd_fabric_routine_equals_the_scalar_one(geometry):
         va = wp.array(v, dtype=wp.vec3)
         f = wp.zeros((1, sim.mesh.n_nodes), dtype=wp.vec3)
         stiff = wp.zeros((1, sim.mesh.n_nodes), dtype=float)
-        wp.launch(kern, dim=1, inputs=[sim._model, xa, va, f, stiff, sim._fabric_struct])
+        extra = [wp.zeros((1, sim._model.tri8_node.shape[0], 9), dtype=K.vec8f)] \
+            if name == "simd" else []
+        wp.launch(kern, dim=1, inputs=[sim._model, xa, va, f, stiff, sim._fabric_struct] + extra)
         out[name] = (f.numpy()[0], stiff.numpy()[0])
     fs, ks = out["scalar"]
     fv, kv = out["simd"]
