@@ -42,8 +42,8 @@ wp.set_module_options({"cpu_compiler_flags": K.CPU_COMPILER_FLAGS})
 def _fabric(model: K.Model, state: K.State, fab: K.Fabric, reps: int):
     e = wp.tid()
     for _r in range(reps):
-        K.accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.f, state.stiff,
-                             0, fab)
+        K.accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.tri8_flat,
+                             state.f, state.stiff, 0, fab)
 
 
 @wp.kernel

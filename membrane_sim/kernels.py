@@ -81,6 +81,7 @@ wp.set_module_options({"cpu_compiler_flags": CPU_COMPILER_FLAGS})
 LANES = 8            # triangles per SIMD group in the fused CPU path
 vec8f = wp.types.vector(length=LANES, dtype=wp.float32)
 vec8i = wp.types.vector(length=LANES, dtype=wp.int32)
+TRI8_SLOTS = 12      # vec8 results per SIMD group: forces on its 3 nodes (xyz), 3 stiffness rows
 GRID = 16            # contact grid cells per side, per object
 GRID_SLOTS = 64      # triangles per grid cell
 TIP_SLOTS = 4        # dome caps per grid cell
@@ -140,6 +141,9 @@ class Model:
     act_area: wp.array(dtype=float)          # their reference areas, m^2
     tri8_node: wp.array2d(dtype=vec8i)       # (n_groups, 3) active triangles in groups of LANES
     tri8_coef: wp.array2d(dtype=vec8f)       # (n_groups, 5) ca0, ca1, cb0, cb1 (1/m), area (m^2)
+    fab_row: wp.array(dtype=wp.int32)        # (n_free + 1,) CSR rows: free node -> its lanes
+    fab_off: wp.array(dtype=wp.int32)        # float offset of the lane's force x in tri8_flat
+    fab_koff: wp.array(dtype=wp.int32)       # float offset of its stiffness row bound
     node_mass: wp.array(dtype=float)         # kg
     node_damp: wp.array(dtype=float)         # static diagonal damping (drag + strain rate), N s/m
     node_drag: wp.array(dtype=float)         # c_air * area, N s/m
@@ -180,7 +184,9 @@ class State:
     f: wp.array2d(dtype=wp.vec3)        # scratch force, N
     damp: wp.array2d(dtype=float)       # scratch diagonal damping, N s/m
     stiff: wp.array2d(dtype=float)      # scratch Gershgorin stiffness row bound, N/m
-    tri8_out: wp.array3d(dtype=vec8f)   # (E, n_groups, 9) scratch lane results (fused path)
+    tri8_out: wp.array3d(dtype=vec8f)   # (E, n_groups, 12) scratch lane results (fused path):
+                                        # forces on nodes 0-2 (x, y, z each), stiffness rows
+    tri8_flat: wp.array2d(dtype=float)  # (E, n_groups * 12 * LANES) the same memory as floats
     tips: wp.array2d(dtype=wp.vec3)     # (E, n_tips) m
     tip_vel: wp.array2d(dtype=wp.vec3)  # m/s
     targets: wp.array2d(dtype=wp.vec3)  # m
@@ -535,7 +541,7 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     ``want_stiff``, the three stiffness row bounds), not straight to the nodes: whole
     vec8 stores are what LLVM's SLP vectoriser starts from, so storing them is what makes
     the arithmetic above SIMD (2x faster than scattering lane by lane from registers);
-    ``scatter_group8`` then adds them to the nodes."""
+    ``gather_fabric8`` then sums them per free node."""
     nn = model.tri8_node[g, 0]
     n1 = model.tri8_node[g, 1]
     n2 = model.tri8_node[g, 2]
@@ -643,12 +649,15 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     g2x = wp.cw_mul(pax, m2a) + wp.cw_mul(pbx, m2b)
     g2y = wp.cw_mul(pay, m2a) + wp.cw_mul(pby, m2b)
     g2z = wp.cw_mul(paz, m2a) + wp.cw_mul(pbz, m2b)
-    out[e, g, 0] = g1x
-    out[e, g, 1] = g1y
-    out[e, g, 2] = g1z
-    out[e, g, 3] = g2x
-    out[e, g, 4] = g2y
-    out[e, g, 5] = g2z
+    out[e, g, 0] = -(g1x + g2x)
+    out[e, g, 1] = -(g1y + g2y)
+    out[e, g, 2] = -(g1z + g2z)
+    out[e, g, 3] = g1x
+    out[e, g, 4] = g1y
+    out[e, g, 5] = g1z
+    out[e, g, 6] = g2x
+    out[e, g, 7] = g2y
+    out[e, g, 8] = g2z
     if want_stiff != 0:
         # stiffness row bounds, as stiffness_rows with hv of fabric_triangle_forces
         ha = wp.cw_mul(lanes_positive(ea), vec8f(fab.warp_e0) + ea2 * (3.0 * fab.warp_k3))
@@ -672,53 +681,50 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
         k0 = wp.cw_mul(wp.cw_mul(c0, sa) + wp.cw_mul(d0_, sb) + wp.cw_mul(r0, ss), area)
         k1 = wp.cw_mul(wp.cw_mul(c1, sa) + wp.cw_mul(d1_, sb) + wp.cw_mul(r1, ss), area)
         k2 = wp.cw_mul(wp.cw_mul(c2, sa) + wp.cw_mul(d2_, sb) + wp.cw_mul(r2, ss), area)
-        out[e, g, 6] = k0
-        out[e, g, 7] = k1
-        out[e, g, 8] = k2
+        out[e, g, 9] = k0
+        out[e, g, 10] = k1
+        out[e, g, 11] = k2
 
 
 @wp.func
-def scatter_group8(e: int, g: int, model: Model, out: wp.array3d(dtype=vec8f),
-                   f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
+def gather_fabric8(e: int, k: int, model: Model, flat: wp.array2d(dtype=float),
                    want_stiff: int):
-    """Add group g's stored lane results (``fabric_group8``) to its nodes: node 0 gets
-    minus the forces on nodes 1 and 2."""
-    nn = model.tri8_node[g, 0]
-    n1 = model.tri8_node[g, 1]
-    n2 = model.tri8_node[g, 2]
-    g1x = out[e, g, 0]
-    g1y = out[e, g, 1]
-    g1z = out[e, g, 2]
-    g2x = out[e, g, 3]
-    g2y = out[e, g, 4]
-    g2z = out[e, g, 5]
-    for j in range(LANES):
-        q1 = wp.vec3(g1x[j], g1y[j], g1z[j])
-        q2 = wp.vec3(g2x[j], g2y[j], g2z[j])
-        f[e, n1[j]] = f[e, n1[j]] + q1
-        f[e, n2[j]] = f[e, n2[j]] + q2
-        f[e, nn[j]] = f[e, nn[j]] - (q1 + q2)
-    if want_stiff != 0:
-        k0 = out[e, g, 6]
-        k1 = out[e, g, 7]
-        k2 = out[e, g, 8]
-        for j in range(LANES):
-            stiff[e, nn[j]] = stiff[e, nn[j]] + k0[j]
-            stiff[e, n1[j]] = stiff[e, n1[j]] + k1[j]
-            stiff[e, n2[j]] = stiff[e, n2[j]] + k2[j]
+    """Fabric force (N) on free node k (index into ``free_nodes``) and its stiffness row
+    bound (N/m, with ``want_stiff``): the sum of the lane results of its triangles, read
+    from ``flat`` (the float view of ``fabric_group8``'s ``out``) at the offsets listed in
+    ``fab_row``/``fab_off`` (component x; y and z follow LANES floats apart) and
+    ``fab_koff``. A gather per free node: lock nodes, whose forces nothing reads, get none,
+    and no node is written twice."""
+    acc = wp.vec3(0.0)
+    ks = float(0.0)
+    q = model.fab_row[k]
+    end = model.fab_row[k + 1]
+    while q < end:
+        o = model.fab_off[q]
+        acc = acc + wp.vec3(flat[e, o], flat[e, o + LANES], flat[e, o + 2 * LANES])
+        if want_stiff != 0:
+            ks = ks + flat[e, model.fab_koff[q]]
+        q += 1
+    return acc, ks
 
 
 @wp.func
 def accumulate_fabric8(e: int, model: Model, x: wp.array2d(dtype=wp.vec3),
                        v: wp.array2d(dtype=wp.vec3), out: wp.array3d(dtype=vec8f),
-                       f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float),
-                       want_stiff: int, fab: Fabric):
+                       flat: wp.array2d(dtype=float), f: wp.array2d(dtype=wp.vec3),
+                       stiff: wp.array2d(dtype=float), want_stiff: int, fab: Fabric):
     """Orthotropic fabric forces (and, with ``want_stiff``, stiffness row bounds) of every
-    active triangle of env e into ``f`` (``stiff``): all groups computed, then scattered."""
+    active triangle of env e added to the free nodes' ``f`` (``stiff``): every group
+    computed, then gathered per free node (the fused kernel does the gather inside its
+    per-node force pass instead)."""
     for g in range(model.tri8_node.shape[0]):
         fabric_group8(e, g, model, x, v, out, want_stiff, fab)
-    for g in range(model.tri8_node.shape[0]):
-        scatter_group8(e, g, model, out, f, stiff, want_stiff)
+    for k in range(model.free_nodes.shape[0]):
+        n = model.free_nodes[k]
+        fk, kk = gather_fabric8(e, k, model, flat, want_stiff)
+        f[e, n] = f[e, n] + fk
+        if want_stiff != 0:
+            stiff[e, n] = stiff[e, n] + kk
 
 
 @wp.func
@@ -1211,21 +1217,27 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.since_rebuild[e] = 0
             state.rebuilds[e] = state.rebuilds[e] + 1
         vmax = float(0.0)
-        # 2. forces: gravity, drag and bending per node (one pass), then the fabric
+        # 2. forces: the fabric's triangles (SIMD groups), then per free node (one pass)
+        # gravity, drag, bending and the node's share of the fabric forces
+        simd = fab.kind == 0
+        if simd:
+            for g in range(model.tri8_node.shape[0]):
+                fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab)
         has_bending = p.bending_stiffness > 0.0
         for k in range(n_free):
             n = model.free_nodes[k]
             fn = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
             if has_bending:
                 fn = fn - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness
+            kn = float(0.0)
+            if simd:
+                ff, kn = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
+                fn = fn + ff
             state.f[e, n] = fn
             state.damp[e, n] = model.node_damp[n]
             if want_stiff != 0:
-                state.stiff[e, n] = model.node_kbend[n]
-        if fab.kind == 0:
-            accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.f, state.stiff,
-                               want_stiff, fab)
-        else:
+                state.stiff[e, n] = model.node_kbend[n] + kn
+        if not simd:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
                                     state.x, state.v, state.f, state.stiff, want_stiff, fab)

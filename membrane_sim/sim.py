@@ -265,6 +265,11 @@ class MembraneArraySim(Array):
                                         mesh.rest_area[active], K.LANES)
         m.tri8_node = arr(node8, K.vec8i)
         m.tri8_coef = arr(coef8, K.vec8f)
+        frow, foff, fkoff = _fabric_gather_rows(node8, len(active), np.flatnonzero(free),
+                                                K.LANES)
+        m.fab_row = arr(frow, wp.int32)
+        m.fab_off = arr(foff, wp.int32)
+        m.fab_koff = arr(fkoff, wp.int32)
         m.node_mass = arr(self.node_mass.astype(f32), float)
         drag = fab.air_damping * mesh.node_area
         m.node_drag = arr(drag.astype(f32), float)
@@ -355,8 +360,11 @@ class MembraneArraySim(Array):
         s.f = wp.zeros((E, N), dtype=wp.vec3, device=dev)
         s.damp = wp.zeros((E, N), dtype=float, device=dev)
         s.stiff = wp.zeros((E, N), dtype=float, device=dev)
-        s.tri8_out = wp.zeros((E, m.tri8_node.shape[0] if self.fused else 0, 9),
-                              dtype=K.vec8f, device=dev)
+        groups = m.tri8_node.shape[0] if self.fused else 0
+        s.tri8_out = wp.zeros((E, groups, K.TRI8_SLOTS), dtype=K.vec8f, device=dev)
+        s.tri8_flat = (wp.array(ptr=s.tri8_out.ptr, dtype=float,
+                                shape=(E, groups * K.TRI8_SLOTS * K.LANES), device=dev)
+                       if groups else wp.zeros((E, 0), dtype=float, device=dev))
         s.tips = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.tip_vel = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.targets = wp.zeros((E, T), dtype=wp.vec3, device=dev)
@@ -751,6 +759,34 @@ def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.n
     node8 = tri.reshape(groups, lanes, 3).transpose(0, 2, 1).astype(np.int32)
     coef8 = coef.reshape(groups, lanes, 5).transpose(0, 2, 1).astype(np.float32)
     return np.ascontiguousarray(node8), np.ascontiguousarray(coef8)
+
+
+def _fabric_gather_rows(node8: np.ndarray, n_active: int, free_nodes: np.ndarray,
+                        lanes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR rows, one per free node (in ``free_nodes`` order), of the lane results that
+    ``kernels.gather_fabric8`` sums: for each (group g, slot s, lane l) of ``node8`` holding
+    the node, the float offset ``((g TRI8_SLOTS + 3 s) lanes + l)`` of its force's x
+    component in the group results, and ``((g TRI8_SLOTS + 9 + s) lanes + l)`` of its
+    stiffness row bound. Padding lanes (past ``n_active``) are left out."""
+    from membrane_sim.kernels import TRI8_SLOTS
+
+    groups = node8.shape[0]
+    g, s, lane = np.meshgrid(np.arange(groups), np.arange(3), np.arange(lanes), indexing="ij")
+    real = (g * lanes + lane) < n_active
+    nodes = node8[real]
+    g, s, lane = g[real], s[real], lane[real]
+    where = np.full(int(node8.max(initial=0)) + 1, -1, dtype=np.int64)
+    where[free_nodes] = np.arange(len(free_nodes))
+    row_of = where[nodes] if len(nodes) else np.zeros(0, np.int64)
+    keep = row_of >= 0
+    order = np.argsort(row_of[keep], kind="stable")
+    row_of, g, s, lane = row_of[keep][order], g[keep][order], s[keep][order], lane[keep][order]
+    row = np.zeros(len(free_nodes) + 1, dtype=np.int32)
+    np.add.at(row, row_of + 1, 1)
+    row = np.cumsum(row).astype(np.int32)
+    off = ((g * TRI8_SLOTS + 3 * s) * lanes + lane).astype(np.int32)
+    koff = ((g * TRI8_SLOTS + 9 + s) * lanes + lane).astype(np.int32)
+    return row, off, koff
 
 
 def _bending_rows(mesh: MembraneMesh, free: np.ndarray

@@ -25,9 +25,9 @@ def _scalar_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(d
 @wp.kernel
 def _simd_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
                  f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float), fab: K.Fabric,
-                 out: wp.array3d(dtype=K.vec8f)):
+                 out: wp.array3d(dtype=K.vec8f), flat: wp.array2d(dtype=float)):
     e = wp.tid()
-    K.accumulate_fabric8(e, model, x, v, out, f, stiff, 1, fab)
+    K.accumulate_fabric8(e, model, x, v, out, flat, f, stiff, 1, fab)
 
 
 def _deformed(sim, rng):
@@ -55,12 +55,13 @@ def test_simd_fabric_routine_equals_the_scalar_one(geometry):
         va = wp.array(v, dtype=wp.vec3)
         f = wp.zeros((1, sim.mesh.n_nodes), dtype=wp.vec3)
         stiff = wp.zeros((1, sim.mesh.n_nodes), dtype=float)
-        extra = [wp.zeros((1, sim._model.tri8_node.shape[0], 9), dtype=K.vec8f)] \
-            if name == "simd" else []
+        extra = [sim._state.tri8_out, sim._state.tri8_flat] if name == "simd" else []
         wp.launch(kern, dim=1, inputs=[sim._model, xa, va, f, stiff, sim._fabric_struct] + extra)
         out[name] = (f.numpy()[0], stiff.numpy()[0])
-    fs, ks = out["scalar"]
-    fv, kv = out["simd"]
+    # the SIMD path gathers per free node (lock nodes' forces are never read)
+    free = sim.free_mask
+    fs, ks = out["scalar"][0][free], out["scalar"][1][free]
+    fv, kv = out["simd"][0][free], out["simd"][1][free]
     scale = np.abs(fs).max()
     np.testing.assert_allclose(fv, fs, atol=2e-6 * scale)
     np.testing.assert_allclose(kv, ks, rtol=1e-5, atol=1e-6 * ks.max())
