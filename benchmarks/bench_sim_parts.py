@@ -8,7 +8,8 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
   fabric      the 8-lane SIMD fabric routine over every deformable triangle
   bending     the CSR bending rows of every free node
   nodes       tip servo, rigid lock nodes, per-node force init, the integration arithmetic
-  contact     every surface sample of the box against its grid cell's triangles and domes
+  contact     the candidate triangles' planes, then every surface sample of the box
+              against its grid cell's triangles and domes
   broadphase  one rebuild of the box's contact lists (amortised: it runs only when the
               motion bound reaches the margin; ``rebuilds_per_step`` says how often)
 
@@ -88,6 +89,9 @@ def _contact(model: K.Model, state: K.State, p: K.Params, reps: int):
     e = wp.tid()
     for _r in range(reps):
         for o in range(state.obj_pos.shape[1]):
+            for k in range(state.cand_count[e, o]):
+                t = state.cand_tri[e, o, k]
+                state.tri_plane[e, t] = K.triangle_plane(e, t, model.tri, state.x)
             for j in range(model.obj_sample_count[o]):
                 K.sample_contacts(e, o, model.obj_sample_start[o] + j, model, state, p)
 

@@ -207,6 +207,10 @@ class State:
     grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
     tri_lo: wp.array2d(dtype=wp.vec3)       # (E, n_tri) AABB of candidate triangles at the
     tri_hi: wp.array2d(dtype=wp.vec3)       # last rebuild, grown by the margin, m
+    tri_plane: wp.array2d(dtype=wp.vec4)    # (E, n_tri) candidates' unit normal, n . x0 (m),
+                                            # this substep
+    cand_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, n_tri) triangles binned at the rebuild
+    cand_count: wp.array2d(dtype=wp.int32)  # (E, n_obj)
     near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*TIP_SLOTS) domes per cell
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
@@ -837,9 +841,12 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
                             grid_zmax: wp.array3d(dtype=float),
                             grid_tri: wp.array3d(dtype=wp.int32),
                             tri_lo: wp.array2d(dtype=wp.vec3),
-                            tri_hi: wp.array2d(dtype=wp.vec3)):
+                            tri_hi: wp.array2d(dtype=wp.vec3),
+                            tri_plane: wp.array2d(dtype=wp.vec4)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
-    binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m)."""
+    binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m).
+    ``tri_plane`` holds each candidate's unit normal and plane offset at the current
+    positions (``triangle_plane``, computed once per substep, not once per sample)."""
     best_pen = float(0.0)
     best_t = int(-1)
     best_b = wp.vec3(0.0)
@@ -858,21 +865,19 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
         # The boxes were grown by sample radius + skin + margin at the rebuild.
         if pw[0] < lo[0] or pw[0] > hi[0] or pw[1] < lo[1] or pw[1] > hi[1] or pw[2] > hi[2]:
             continue
-        a = x[e, tri[t, 0]]
-        b = x[e, tri[t, 1]]
-        c = x[e, tri[t, 2]]
-        nrm = wp.cross(b - a, c - a)
-        ln = wp.length(nrm)
-        if ln < 1.0e-14:
-            continue
-        nrm = nrm / ln
         # Exact early outs before the closest point (they only skip triangles whose
         # penetration below would be 0): the plane distance bounds the distance to the
         # triangle from below, and a sample deeper than depth_max under the plane is
-        # never pushed; above the plane, the current (ungrown) box grown by the reach.
-        sp = wp.dot(pw - a, nrm)
+        # never pushed (a degenerate triangle's plane puts every sample far above it);
+        # above the plane, the current (ungrown) box grown by the reach.
+        pl = tri_plane[e, t]
+        nrm = wp.vec3(pl[0], pl[1], pl[2])
+        sp = wp.dot(pw, nrm) - pl[3]
         if sp >= reach or sp <= -depth_max:
             continue
+        a = x[e, tri[t, 0]]
+        b = x[e, tri[t, 1]]
+        c = x[e, tri[t, 2]]
         if sp >= 0.0:
             if (pw[0] < wp.min(wp.min(a[0], b[0]), c[0]) - reach
                     or pw[0] > wp.max(wp.max(a[0], b[0]), c[0]) + reach
@@ -901,6 +906,20 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
             best_b = bc
             best_n = nvec
     return best_t, best_b, best_n, best_pen
+
+
+@wp.func
+def triangle_plane(e: int, t: int, tri: wp.array2d(dtype=wp.int32),
+                   x: wp.array2d(dtype=wp.vec3)):
+    """Unit normal and offset (n, n . a) of triangle t's plane at the current positions;
+    a degenerate triangle gets (0, -1e30): every point is then far above it."""
+    a = x[e, tri[t, 0]]
+    nrm = wp.cross(x[e, tri[t, 1]] - a, x[e, tri[t, 2]] - a)
+    ln = wp.length(nrm)
+    if ln < 1.0e-14:
+        return wp.vec4(0.0, 0.0, 0.0, -1.0e30)
+    nrm = nrm / ln
+    return wp.vec4(nrm[0], nrm[1], nrm[2], wp.dot(nrm, a))
 
 
 @wp.func
@@ -1012,7 +1031,7 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_origin, state.grid_count,
                                                   state.grid_zmax, state.grid_tri, state.tri_lo,
-                                                  state.tri_hi)
+                                                  state.tri_hi, state.tri_plane)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -1042,6 +1061,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     object's bounding square + margin) and list the dome caps near it."""
     if state.lost[e, o] != 0:
         state.near_zmax[e, o] = -1.0e9
+        state.cand_count[e, o] = 0
         return
     c = state.obj_pos[e, o]
     half = model.obj_bound_radius[o] + p.broadphase_margin + p.skin
@@ -1055,6 +1075,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         state.near_tip_count[e, o, k] = 0
     grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
     zmax_all = float(-1.0e9)
+    n_cand = int(0)
     cull = half + grow + p.max_drift
     for k in range(model.contact_tri.shape[0]):
         rest = model.contact_tri_rest[k]
@@ -1075,6 +1096,8 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         state.tri_lo[e, t] = wp.vec3(lo_x, lo_y, -1.0e9)
         state.tri_hi[e, t] = wp.vec3(hi_x, hi_y, hi_z)
+        state.cand_tri[e, o, n_cand] = t
+        n_cand += 1
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
         ix1 = wp.clamp(int(wp.floor((hi_x - x0) / cs)), 0, GRID - 1)
         iy0 = wp.clamp(int(wp.floor((lo_y - y0) / cs)), 0, GRID - 1)
@@ -1116,6 +1139,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                         state.grid_overflow[e] = state.grid_overflow[e] + 1
     # Highest membrane or dome point near the object (+ margin): samples above skip.
     state.near_zmax[e, o] = zmax_all
+    state.cand_count[e, o] = n_cand
 
 
 @wp.func
@@ -1247,6 +1271,10 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.obj_damp[e, o] = wp.mat33(0.0)
             state.obj_damp_ang[e, o] = 0.0
         for o in range(n_obj):
+            for k in range(state.cand_count[e, o]):
+                t = state.cand_tri[e, o, k]
+                state.tri_plane[e, t] = triangle_plane(e, t, model.tri, state.x)
+        for o in range(n_obj):
             if state.lost[e, o] == 0:
                 force = wp.vec3(0.0)
                 torque = wp.vec3(0.0)
@@ -1277,7 +1305,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                     tm, bc, nrm, pen = membrane_contact_search(
                         e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
                         state.grid_count, state.grid_zmax, state.grid_tri, state.tri_lo,
-                        state.tri_hi)
+                        state.tri_hi, state.tri_plane)
                     if tm >= 0:
                         i0 = model.tri[tm, 0]
                         i1 = model.tri[tm, 1]
@@ -1414,6 +1442,13 @@ def objects_prepare_parallel(state: State):
     state.obj_torque[e, o] = wp.vec3(0.0)
     state.obj_damp[e, o] = wp.mat33(0.0)
     state.obj_damp_ang[e, o] = 0.0
+
+
+@wp.kernel
+def planes_parallel(model: Model, state: State):
+    e, k = wp.tid()
+    t = model.contact_tri[k]
+    state.tri_plane[e, t] = triangle_plane(e, t, model.tri, state.x)
 
 
 @wp.kernel

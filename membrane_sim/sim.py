@@ -386,6 +386,11 @@ class MembraneArraySim(Array):
         s.grid_overflow = wp.zeros(E, dtype=wp.int32, device=dev)
         s.tri_lo = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
         s.tri_hi = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
+        s.tri_plane = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec4,
+                               device=dev)
+        s.cand_tri = wp.zeros((E, n_o, mesh.n_triangles if n_obj else 0), dtype=wp.int32,
+                              device=dev)
+        s.cand_count = wp.zeros((E, n_o), dtype=wp.int32, device=dev)
         s.near_zmax = wp.zeros((E, n_o), dtype=float, device=dev)
         s.near_tip = wp.zeros((E, n_o, G2 * K.TIP_SLOTS), dtype=wp.int32, device=dev)
         s.near_tip_count = wp.zeros((E, n_o, G2), dtype=wp.int32, device=dev)
@@ -613,6 +618,8 @@ class MembraneArraySim(Array):
             if self.n_objects:
                 max_s = int(max(o.n_samples for o in self.objects))
                 wp.launch(K.objects_prepare_parallel, dim=(E, self.n_objects), inputs=[s],
+                          device=dev)
+                wp.launch(K.planes_parallel, dim=(E, m.contact_tri.shape[0]), inputs=[m, s],
                           device=dev)
                 wp.launch(K.contacts_parallel, dim=(E, self.n_objects, max_s), inputs=[m, s, p],
                           device=dev)
