@@ -88,6 +88,16 @@ TIP_SLOTS = 4        # dome caps per grid cell
 
 
 @wp.struct
+class GridEntry:
+    """One triangle binned in a contact-grid cell, with its bounding box at the rebuild
+    grown by sample radius + skin + margin (m): stored with the entry so that a sample's
+    scan of its cell reads one contiguous run of memory."""
+    lo: wp.vec2               # x, y min
+    hi: wp.vec3               # x, y, z max
+    tri: wp.int32
+
+
+@wp.struct
 class Fabric:
     kind: int                 # 0 orthotropic, 1 isotropic
     warp_e0: float            # N/m
@@ -202,11 +212,9 @@ class State:
     grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), cell size (m)
     grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: overflow
     grid_zmax: wp.array3d(dtype=float)      # (E, n_obj, GRID*GRID) m
-    grid_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, GRID*GRID*GRID_SLOTS)
+    grid_entry: wp.array3d(dtype=GridEntry)  # (E, n_obj, GRID*GRID*GRID_SLOTS)
     near_zmax: wp.array2d(dtype=float)      # (E, n_obj) m, highest membrane/dome point near
     grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
-    tri_lo: wp.array2d(dtype=wp.vec3)       # (E, n_tri) AABB of candidate triangles at the
-    tri_hi: wp.array2d(dtype=wp.vec3)       # last rebuild, grown by the margin, m
     tri_plane: wp.array2d(dtype=wp.vec4)    # (E, n_tri) candidates' unit normal, n . x0 (m),
                                             # this substep
     cand_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, n_tri) triangles binned at the rebuild
@@ -839,9 +847,7 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
                             grid_origin: wp.array2d(dtype=wp.vec3),
                             grid_count: wp.array3d(dtype=wp.int32),
                             grid_zmax: wp.array3d(dtype=float),
-                            grid_tri: wp.array3d(dtype=wp.int32),
-                            tri_lo: wp.array2d(dtype=wp.vec3),
-                            tri_hi: wp.array2d(dtype=wp.vec3),
+                            grid_entry: wp.array3d(dtype=GridEntry),
                             tri_plane: wp.array2d(dtype=wp.vec4)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
     binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m).
@@ -859,12 +865,13 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
         return best_t, best_b, best_n, best_pen
     count = grid_count[e, o, cell]
     for k in range(count):
-        t = grid_tri[e, o, cell * GRID_SLOTS + k]
-        lo = tri_lo[e, t]
-        hi = tri_hi[e, t]
+        entry = grid_entry[e, o, cell * GRID_SLOTS + k]
+        lo = entry.lo
+        hi = entry.hi
         # The boxes were grown by sample radius + skin + margin at the rebuild.
         if pw[0] < lo[0] or pw[0] > hi[0] or pw[1] < lo[1] or pw[1] > hi[1] or pw[2] > hi[2]:
             continue
+        t = entry.tri
         # Exact early outs before the closest point (they only skip triangles whose
         # penetration below would be 0): the plane distance bounds the distance to the
         # triangle from below, and a sample deeper than depth_max under the plane is
@@ -1030,8 +1037,8 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     if pw[2] <= state.near_zmax[e, o]:
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_origin, state.grid_count,
-                                                  state.grid_zmax, state.grid_tri, state.tri_lo,
-                                                  state.tri_hi, state.tri_plane)
+                                                  state.grid_zmax, state.grid_entry,
+                                                  state.tri_plane)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -1094,8 +1101,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         if c[2] - half > hi_z:
             continue
-        state.tri_lo[e, t] = wp.vec3(lo_x, lo_y, -1.0e9)
-        state.tri_hi[e, t] = wp.vec3(hi_x, hi_y, hi_z)
+        entry = GridEntry()
+        entry.lo = wp.vec2(lo_x, lo_y)
+        entry.hi = wp.vec3(hi_x, hi_y, hi_z)
+        entry.tri = t
         state.cand_tri[e, o, n_cand] = t
         n_cand += 1
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
@@ -1108,7 +1117,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 cell = iy * GRID + ix
                 n = state.grid_count[e, o, cell]
                 if n < GRID_SLOTS:
-                    state.grid_tri[e, o, cell * GRID_SLOTS + n] = t
+                    state.grid_entry[e, o, cell * GRID_SLOTS + n] = entry
                     state.grid_count[e, o, cell] = n + 1
                 else:
                     state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
@@ -1304,8 +1313,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                     fj = wp.vec3(0.0)
                     tm, bc, nrm, pen = membrane_contact_search(
                         e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
-                        state.grid_count, state.grid_zmax, state.grid_tri, state.tri_lo,
-                        state.tri_hi, state.tri_plane)
+                        state.grid_count, state.grid_zmax, state.grid_entry,
+                        state.tri_plane)
                     if tm >= 0:
                         i0 = model.tri[tm, 0]
                         i1 = model.tri[tm, 1]

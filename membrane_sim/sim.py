@@ -382,10 +382,8 @@ class MembraneArraySim(Array):
         s.grid_origin = wp.zeros((E, n_o), dtype=wp.vec3, device=dev)
         s.grid_count = wp.zeros((E, n_o, G2), dtype=wp.int32, device=dev)
         s.grid_zmax = wp.zeros((E, n_o, G2), dtype=float, device=dev)
-        s.grid_tri = wp.zeros((E, n_o, G2 * K.GRID_SLOTS), dtype=wp.int32, device=dev)
+        s.grid_entry = wp.zeros((E, n_o, G2 * K.GRID_SLOTS), dtype=K.GridEntry, device=dev)
         s.grid_overflow = wp.zeros(E, dtype=wp.int32, device=dev)
-        s.tri_lo = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
-        s.tri_hi = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec3, device=dev)
         s.tri_plane = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec4,
                                device=dev)
         s.cand_tri = wp.zeros((E, n_o, mesh.n_triangles if n_obj else 0), dtype=wp.int32,
