@@ -6,8 +6,10 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
 ``--repeat`` launches, on one env and one core:
 
   fabric      the 8-lane SIMD fabric routine over every deformable triangle
-  bending     the CSR bending rows of every free node
-  nodes       tip servo, rigid lock nodes, per-node force init, the integration arithmetic
+  bending     the CSR bending rows of every free node (one impulse: it runs on one
+              substep in ``bending_every``)
+  nodes       tip servo with each tip's lock nodes, the per-node pass's own forces and
+              the integration arithmetic
   contact     the candidate triangles' planes, then every surface sample of the box
               against its grid cell's triangles and domes
   broadphase  one rebuild of the box's contact lists (amortised: it runs only when the
@@ -17,7 +19,7 @@ Figures are microseconds per substep (per rebuild for broadphase), and the fused
 own time per 0.5 ms for comparison (``substeps`` substeps of the parts plus amortised
 rebuilds and the launch). The parts run on a copy of the state, so the scene is not
 advanced. Last line: RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
-"broadphase_us", "rebuilds_per_step", "substeps", "step_us"}.
+"broadphase_us", "rebuilds_per_step", "substeps", "bending_every", "step_us"}.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import _common
 
 _common.limit_threads(1)
 
+# Warp needs typed constructors (float(0.0)) for variables mutated in loops.
+# ruff: noqa: UP018
 import argparse  # noqa: E402
 import time  # noqa: E402
 
@@ -64,24 +68,29 @@ def _nodes(model: K.Model, state: K.State, p: K.Params, reps: int):
         for t in range(state.tips.shape[1]):
             old = state.tips[e, t]
             new = old + (state.targets[e, t] - old) * p.servo_alpha
-            state.tip_vel[e, t] = (new - old) / p.dt
-        for k in range(model.lock_nodes.shape[0]):
-            n = model.lock_nodes[k]
-            t = model.lock_tip[n]
-            state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
-            state.v[e, n] = state.tip_vel[e, t]
+            tv = (new - old) / p.dt
+            state.tip_vel[e, t] = tv
+            for q in range(model.tip_lock_row[t], model.tip_lock_row[t + 1]):
+                n = model.tip_lock_node[q]
+                state.x[e, n] = old + model.tip_lock_offset[q]  # old: the scene stays put
+                state.v[e, n] = tv
+        v2max = float(0.0)
         for k in range(model.free_nodes.shape[0]):
             n = model.free_nodes[k]
-            state.f[e, n] = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
-            state.damp[e, n] = model.node_damp[n]
-        for k in range(model.free_nodes.shape[0]):
-            n = model.free_nodes[k]
-            v = state.v[e, n] + state.f[e, n] * (p.dt / (K.node_inertia(n, e, model, state, p)
-                                                        + p.dt * state.damp[e, n]))
-            if not (wp.length(v) <= p.max_speed):
+            vn = state.v[e, n]
+            fn = p.gravity * model.node_mass[n] - vn * model.node_drag[n] + state.f_extra[e, n]
+            v = vn + fn * (p.dt / (model.node_mass[n]
+                                   + p.dt * (model.node_damp[n] + state.d_extra[e, n])))
+            state.f_extra[e, n] = wp.vec3(0.0)
+            state.d_extra[e, n] = 0.0
+            state.k_extra[e, n] = 0.0
+            s2 = wp.dot(v, v)
+            if not (s2 <= p.max_speed * p.max_speed):
                 state.status[e] = state.substep[e] + 1
+            v2max = wp.max(v2max, s2)
             # keep the result live (scratch, restored after the timing)
-            state.speed_max[e] = wp.max(state.speed_max[e], wp.length(v))
+            state.f[e, n] = v
+        state.speed_max[e] = wp.max(state.speed_max[e], wp.sqrt(v2max))
 
 
 @wp.kernel
@@ -123,12 +132,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=7, help="launches per part, best taken")
     ap.add_argument("--settle", type=float, default=0.5,
                     help="simulated time of the wave before freezing the state (s)")
+    ap.add_argument("--divisor", type=int, default=2,
+                    help="membrane mesh spacing d/divisor (2 = the standard scene, 4, 8)")
     args = ap.parse_args()
-    if args.reps < 1 or args.repeat < 1 or args.settle < 0:
-        ap.error("--reps and --repeat must be >= 1, --settle >= 0 s")
+    if args.reps < 1 or args.repeat < 1 or args.settle < 0 or args.divisor < 1:
+        ap.error("--reps, --repeat and --divisor must be >= 1, --settle >= 0 s")
     print(_common.pin_to_one_core(None))
 
-    sim = standard_scene()
+    sim = standard_scene(divisor=args.divisor)
     control = 0.01
     n_settle = int(round(args.settle / control))
     for k in range(n_settle):
@@ -149,7 +160,8 @@ def main() -> None:
 
     m, s, p, fab = sim._model, sim._state, sim._params, sim._fabric_struct
     saved = {name: getattr(s, name).numpy().copy()
-             for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max")}
+             for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max",
+                          "f_extra", "d_extra", "k_extra", "tri_plane")}
     parts = {
         "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat),
         "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat),
@@ -160,19 +172,21 @@ def main() -> None:
     for name, value in saved.items():  # the parts wrote scratch; leave the scene as it was
         getattr(s, name).assign(value)
 
-    sub = sim.substeps
-    print(f"standard scene, d/2 mesh ({sim.mesh.n_nodes} nodes, "
+    sub, every = sim.substeps, sim.bending_every
+    print(f"standard scene, d/{args.divisor} mesh ({sim.mesh.n_nodes} nodes, "
           f"{m.act_idx.shape[0]} deformable triangles, {int(sim.free_mask.sum())} free), "
-          f"box of {sim.objects[0].n_samples} samples; {sub} substeps per 0.5 ms")
+          f"box of {sim.objects[0].n_samples} samples; {sub} substeps per 0.5 ms, "
+          f"a bending impulse every {every}")
+    units = {"broadphase_us": "per rebuild", "bending_us": "per impulse"}
     for name, us in parts.items():
-        unit = "per rebuild" if name == "broadphase_us" else "per substep"
-        print(f"  {name[:-3]:10s} {us:7.2f} us {unit}")
-    accounted = (sub * (parts["fabric_us"] + parts["bending_us"] + parts["nodes_us"]
-                        + parts["contact_us"]) + per_step_rebuilds * parts["broadphase_us"])
+        print(f"  {name[:-3]:10s} {us:7.2f} us {units.get(name, 'per substep')}")
+    accounted = (sub * (parts["fabric_us"] + parts["nodes_us"] + parts["contact_us"])
+                 + sub / every * parts["bending_us"] + per_step_rebuilds * parts["broadphase_us"])
     print(f"  contact-list rebuilds: {per_step_rebuilds:.3f} per physics step")
     print(f"fused step: {step_us:.1f} us per 0.5 ms; the parts account for {accounted:.1f} us")
     _common.print_result({**{k: round(v, 2) for k, v in parts.items()},
                           "rebuilds_per_step": round(per_step_rebuilds, 4), "substeps": sub,
+                          "bending_every": every,
                           "step_us": round(step_us, 2)})
 
 

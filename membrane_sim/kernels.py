@@ -23,6 +23,12 @@ Integrator, per substep ``dt``:
      lock nodes = tip + rest offset (rigid), velocity = tip velocity.
   2. forces on free nodes: gravity ``m g``, air drag ``-c_air A v``, fabric (per triangle
      gradient of ``A0 W(F)`` plus strain-rate damping), bending, contact reactions.
+     Bending is soft and linear (``omega_b`` ~ 1e-2 of the fabric's top frequency), so it
+     is applied as an impulse (multiple time stepping, Verlet-I / r-RESPA): ``k`` times
+     its force on the first of every ``k = Params.bending_every`` substeps, none on the
+     others. That composition of symplectic maps keeps the integrator symplectic (no
+     energy drift, test_energy), where holding the force over the k substeps pumps
+     energy into the fast fabric modes; ``sim.py`` derives ``k`` from ``omega_b k dt``.
   3. semi-implicit (symplectic) Euler with a linearly implicit diagonal for the
      dissipative terms: ``v += dt f / (m + dt D)``, ``x += dt v`` where ``D`` (N s/m) is a
      Gershgorin bound of the damping Jacobian (drag, strain-rate damping, contact
@@ -136,6 +142,7 @@ class Params:
     broadphase_margin: float  # m
     max_drift: float          # m, bound on in-plane node motion from rest (broadphase cull)
     mass_scale: float         # s^2, dt^2 / (4 safety^2); 0 = no selective mass scaling
+    bending_every: int        # substeps per bending impulse (see the module docstring)
 
 
 @wp.struct
@@ -162,6 +169,9 @@ class Model:
     lock_nodes: wp.array(dtype=wp.int32)     # nodes on a lock patch
     lock_tip: wp.array(dtype=wp.int32)       # (n_nodes,) tip or -1
     lock_offset: wp.array(dtype=wp.vec3)     # (n_nodes,) m
+    tip_lock_row: wp.array(dtype=wp.int32)   # (n_tips + 1,) CSR: tip -> its lock nodes
+    tip_lock_node: wp.array(dtype=wp.int32)  # lock nodes grouped by tip
+    tip_lock_offset: wp.array(dtype=wp.vec3)  # their rest offsets from the tip, m
     bend_nodes: wp.array2d(dtype=wp.int32)   # (n_bend, 4)
     bend_w: wp.array(dtype=wp.vec4)          # (n_bend,)
     bend_c: wp.array(dtype=float)            # 3/(A1+A2), 1/m^2
@@ -194,6 +204,9 @@ class State:
     f: wp.array2d(dtype=wp.vec3)        # scratch force, N
     damp: wp.array2d(dtype=float)       # scratch diagonal damping, N s/m
     stiff: wp.array2d(dtype=float)      # scratch Gershgorin stiffness row bound, N/m
+    f_extra: wp.array2d(dtype=wp.vec3)  # (E, n_nodes) fused path: contact (and isotropic
+    d_extra: wp.array2d(dtype=float)    # fabric) forces N, damping N s/m and stiffness
+    k_extra: wp.array2d(dtype=float)    # bounds N/m, summed before the node pass resets them
     tri8_out: wp.array3d(dtype=vec8f)   # (E, n_groups, 12) scratch lane results (fused path):
                                         # forces on nodes 0-2 (x, y, z each), stiffness rows
     tri8_flat: wp.array2d(dtype=float)  # (E, n_groups * 12 * LANES) the same memory as floats
@@ -1217,7 +1230,6 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     e = wp.tid()
     n_tips = state.tips.shape[1]
     n_obj = state.obj_pos.shape[1]
-    n_lock = model.lock_nodes.shape[0]
     n_free = model.free_nodes.shape[0]
     n_active = model.active_tri.shape[0]
     want_stiff = int(0)
@@ -1236,11 +1248,14 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             tv = (new - old) / dt
             state.tip_vel[e, t] = tv
             vmax = wp.max(vmax, wp.length(tv))
-        for k in range(n_lock):
-            n = model.lock_nodes[k]
-            t = model.lock_tip[n]
-            state.x[e, n] = state.tips[e, t] + model.lock_offset[n]
-            state.v[e, n] = state.tip_vel[e, t]
+            # this tip's lock nodes (contiguous in the per-tip lists)
+            for q in range(model.tip_lock_row[t], model.tip_lock_row[t + 1]):
+                n = model.tip_lock_node[q]
+                state.x[e, n] = new + model.tip_lock_offset[q]
+                state.v[e, n] = tv
+                if fab.kind != 0:  # the isotropic triangles also add to lock nodes
+                    state.f_extra[e, n] = wp.vec3(0.0)
+                    state.k_extra[e, n] = 0.0
         # contact lists, from the positions this substep's contacts see
         state.drift[e] = state.drift[e] + vmax * dt
         if n_obj > 0 and rebuild_due(e, p, state, broadphase_every):
@@ -1250,30 +1265,17 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.since_rebuild[e] = 0
             state.rebuilds[e] = state.rebuilds[e] + 1
         vmax = float(0.0)
-        # 2. forces: the fabric's triangles (SIMD groups), then per free node (one pass)
-        # gravity, drag, bending and the node's share of the fabric forces
+        # 2. element forces: the fabric's triangles (SIMD groups, results kept per lane;
+        # the isotropic kind adds straight into the extra-force accumulators)
         simd = fab.kind == 0
         if simd:
             for g in range(model.tri8_node.shape[0]):
                 fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab)
-        has_bending = p.bending_stiffness > 0.0
-        for k in range(n_free):
-            n = model.free_nodes[k]
-            fn = p.gravity * model.node_mass[n] - state.v[e, n] * model.node_drag[n]
-            if has_bending:
-                fn = fn - bending_row(e, k, model, state.x, state.tips) * p.bending_stiffness
-            kn = float(0.0)
-            if simd:
-                ff, kn = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
-                fn = fn + ff
-            state.f[e, n] = fn
-            state.damp[e, n] = model.node_damp[n]
-            if want_stiff != 0:
-                state.stiff[e, n] = model.node_kbend[n] + kn
-        if not simd:
+        else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
-                                    state.x, state.v, state.f, state.stiff, want_stiff, fab)
+                                    state.x, state.v, state.f_extra, state.k_extra,
+                                    want_stiff, fab)
         for o in range(n_obj):
             state.obj_force[e, o] = wp.vec3(0.0)
             state.obj_torque[e, o] = wp.vec3(0.0)
@@ -1324,8 +1326,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                         fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction,
                                                p.friction_velocity)
                         apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc, model.tri,
-                                                model.lock_tip, state.f, state.damp,
-                                                state.stiff)
+                                                model.lock_tip, state.f_extra, state.d_extra,
+                                                state.k_extra)
                         fj = fj + fm
                         dmat = dmat + contact_damping_matrix(nrm, cc, cf)
                         dang = dang + (cc + cf) * wp.dot(r, r)
@@ -1344,17 +1346,39 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                 wp.atomic_add(state.obj_torque, e, o, torque)
                 wp.atomic_add(state.obj_damp, e, o, dmat)
                 wp.atomic_add(state.obj_damp_ang, e, o, dang)
-        # 3. integrate
+        # 3. per free node, one pass: gravity, drag, the bending impulse, its share of the
+        # fabric forces and the extra (contact) forces, then the integration
+        has_bending = p.bending_stiffness > 0.0 and state.substep[e] % p.bending_every == 0
+        bend_scale = p.bending_stiffness * float(p.bending_every)
+        max2 = p.max_speed * p.max_speed
+        v2max = float(0.0)
         for k in range(n_free):
             n = model.free_nodes[k]
-            v = state.v[e, n] + state.f[e, n] * (dt / (node_inertia(n, e, model, state, p)
-                                                      + dt * state.damp[e, n]))
-            speed = wp.length(v)
-            if not (speed <= p.max_speed):  # also catches NaN
+            vn = state.v[e, n]
+            fn = p.gravity * model.node_mass[n] - vn * model.node_drag[n] + state.f_extra[e, n]
+            kn = state.k_extra[e, n]
+            if has_bending:
+                fn = fn - bending_row(e, k, model, state.x, state.tips) * bend_scale
+            if simd:
+                ff, kf = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
+                fn = fn + ff
+                kn = kn + kf
+            inertia = model.node_mass[n]
+            if want_stiff != 0:
+                kn = kn + model.node_kbend[n]
+                state.stiff[e, n] = kn
+                inertia = wp.max(inertia, kn * p.mass_scale)
+            v = vn + fn * (dt / (inertia + dt * (model.node_damp[n] + state.d_extra[e, n])))
+            state.f_extra[e, n] = wp.vec3(0.0)
+            state.d_extra[e, n] = 0.0
+            state.k_extra[e, n] = 0.0
+            s2 = wp.dot(v, v)
+            if not (s2 <= max2):  # also catches NaN
                 state.status[e] = state.substep[e] + 1
-            vmax = wp.max(vmax, speed)
+            v2max = wp.max(v2max, s2)
             state.v[e, n] = v
             state.x[e, n] = state.x[e, n] + v * dt
+        vmax = wp.sqrt(v2max)
         omax = float(0.0)
         for o in range(n_obj):
             omax = wp.max(omax, integrate_object(e, o, model, state, p))
@@ -1424,8 +1448,9 @@ def bending_parallel(model: Model, state: State, p: Params):
     e, k = wp.tid()
     if state.status[e] == 0:
         n = model.free_nodes[k]
-        state.f[e, n] = state.f[e, n] - bending_row(e, k, model, state.x,
-                                                    state.tips) * p.bending_stiffness
+        if state.substep[e] % p.bending_every == 0:
+            state.f[e, n] = state.f[e, n] - bending_row(e, k, model, state.x, state.tips) * (
+                p.bending_stiffness * float(p.bending_every))
 
 
 @wp.kernel

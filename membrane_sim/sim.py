@@ -63,6 +63,13 @@ class SimConfig:
         stable at any strain. False: the plain explicit update at derived substeps.
     stability_safety: fraction of the explicit stability limit used (derived substeps,
         and the mass-scaling threshold ``dt^2 K / (4 safety^2)``).
+    bending_every: substeps per bending impulse (the soft, linear bending force is applied
+        as ``bending_every`` times its value on one substep in that many, see
+        ``kernels``); None derives the largest divisor of ``substeps`` with
+        ``omega_b * bending_every * dt <= bending_hold_bound``, ``omega_b^2`` the largest
+        Gershgorin bound of the bending stiffness over the node mass (1 = every substep).
+    bending_hold_bound: rad, the bound on ``omega_b`` times the impulse interval (derived
+        ``bending_every``).
     gravity: m/s^2, array frame.
     contact_stiffness: N/m^3, contact pressure per metre of penetration.
     contact_damping: N s/m^3, contact pressure per m/s of approach speed.
@@ -87,6 +94,8 @@ class SimConfig:
     substeps: int | None = None
     mass_scaling: bool = False
     stability_safety: float = 0.95
+    bending_every: int | None = None
+    bending_hold_bound: float = 0.5
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     contact_stiffness: float = 1.5e6
     contact_damping: float = 3.0e3
@@ -109,6 +118,12 @@ class SimConfig:
             raise ValueError(f"substeps must be a positive integer or None, got {self.substeps}")
         if not 0 < self.stability_safety <= 1:
             raise ValueError("stability_safety must be in (0, 1]")
+        if self.bending_every is not None and (int(self.bending_every) != self.bending_every
+                                               or self.bending_every < 1):
+            raise ValueError("bending_every must be a positive integer (substeps) or None, "
+                             f"got {self.bending_every}")
+        if not self.bending_hold_bound >= 0:
+            raise ValueError("bending_hold_bound must be >= 0 (rad)")
         if self.broadphase_every < 1:
             raise ValueError("broadphase_every must be >= 1 (physics steps)")
         for name in ("contact_stiffness", "contact_damping", "friction", "friction_velocity",
@@ -279,6 +294,12 @@ class MembraneArraySim(Array):
         m.lock_nodes = arr(np.flatnonzero(mesh.is_lock_node).astype(np.int32), wp.int32)
         m.lock_tip = arr(mesh.lock_tip.astype(np.int32), wp.int32)
         m.lock_offset = arr(mesh.lock_offset.astype(f32), wp.vec3)
+        lock = np.flatnonzero(mesh.is_lock_node)
+        lock = lock[np.argsort(mesh.lock_tip[lock], kind="stable")]
+        m.tip_lock_row = arr(np.concatenate([[0], np.cumsum(np.bincount(
+            mesh.lock_tip[lock], minlength=geometry.n_tips))]).astype(np.int32), wp.int32)
+        m.tip_lock_node = arr(lock.astype(np.int32), wp.int32)
+        m.tip_lock_offset = arr(mesh.lock_offset[lock].astype(f32), wp.vec3)
         bn, bw, bc = mesh.bending_stencils
         if len(bn) == 0:
             bn, bw, bc = np.zeros((0, 4), np.int64), np.zeros((0, 4)), np.zeros(0)
@@ -299,6 +320,8 @@ class MembraneArraySim(Array):
             np.repeat(np.arange(len(row) - 1), np.diff(row)), weights=np.abs(val),
             minlength=len(row) - 1)
         m.node_kbend = arr(kbend.astype(f32), float)
+        self.bending_every = _bending_every(cfg, self.substeps, self.dt, kbend[free],
+                                            self.node_mass[free])
         # Objects touch every triangle, except lock triangles under a dome cap (the cap
         # covers the lock patch: dome base radius >= lock radius).
         gcfg = geometry.config
@@ -348,6 +371,7 @@ class MembraneArraySim(Array):
         p.max_speed = cfg.max_speed
         p.broadphase_margin = cfg.broadphase_margin
         p.max_drift = cfg.max_drift
+        p.bending_every = int(self.bending_every)
         p.mass_scale = (self.dt ** 2 / (4.0 * cfg.stability_safety ** 2)
                         if cfg.mass_scaling else 0.0)
         self._params = p
@@ -360,6 +384,10 @@ class MembraneArraySim(Array):
         s.f = wp.zeros((E, N), dtype=wp.vec3, device=dev)
         s.damp = wp.zeros((E, N), dtype=float, device=dev)
         s.stiff = wp.zeros((E, N), dtype=float, device=dev)
+        n_extra = N if self.fused else 0
+        s.f_extra = wp.zeros((E, n_extra), dtype=wp.vec3, device=dev)
+        s.d_extra = wp.zeros((E, n_extra), dtype=float, device=dev)
+        s.k_extra = wp.zeros((E, n_extra), dtype=float, device=dev)
         groups = m.tri8_node.shape[0] if self.fused else 0
         s.tri8_out = wp.zeros((E, groups, K.TRI8_SLOTS), dtype=K.vec8f, device=dev)
         s.tri8_flat = (wp.array(ptr=s.tri8_out.ptr, dtype=float,
@@ -764,6 +792,26 @@ def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.n
     node8 = tri.reshape(groups, lanes, 3).transpose(0, 2, 1).astype(np.int32)
     coef8 = coef.reshape(groups, lanes, 5).transpose(0, 2, 1).astype(np.float32)
     return np.ascontiguousarray(node8), np.ascontiguousarray(coef8)
+
+
+def _bending_every(cfg: SimConfig, substeps: int, dt: float, kbend: np.ndarray,
+                   mass: np.ndarray) -> int:
+    """Substeps per bending impulse: ``cfg.bending_every`` if set, else the
+    largest divisor ``k`` of ``substeps`` with ``omega_b k dt <= cfg.bending_hold_bound``
+    (``omega_b^2 = max kbend / mass``, the bending stiffness's Gershgorin bound over the
+    free nodes' masses). Dividing ``substeps`` keeps every interval inside one physics
+    step, so a reset or a state change between steps starts a fresh one."""
+    if cfg.bending_every is not None:
+        if substeps % int(cfg.bending_every):
+            raise ValueError(f"bending_every ({cfg.bending_every}) must divide the "
+                             f"substeps per physics step ({substeps})")
+        return int(cfg.bending_every)
+    omega = math.sqrt(float(np.max(kbend / mass))) if len(kbend) else 0.0
+    best = 1
+    for k in range(1, substeps + 1):
+        if substeps % k == 0 and omega * k * dt <= cfg.bending_hold_bound:
+            best = k
+    return best
 
 
 def _fabric_gather_rows(node8: np.ndarray, n_active: int, free_nodes: np.ndarray,

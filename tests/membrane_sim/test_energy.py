@@ -33,7 +33,9 @@ def test_undamped_energy_drift_is_bounded(geometry):
     energy, substeps = free_vibration(geometry, fabric)
     deviation = np.abs(energy - energy[0]).max() / energy[0]
     # Stated bound: 1 % of the total energy over 0.5 s at the production time step
-    # (symplectic Euler: a bounded O(dt) oscillation, no drift).
+    # (symplectic Euler: a bounded O(dt) oscillation, no drift). This includes the
+    # default bending impulses (once per physics step): holding the bending force over
+    # the substeps instead drifted by +8 % here.
     assert deviation < 0.01, f"energy deviates by {deviation:.2%}"
     # No secular drift: early and late means agree to 0.1 %.
     assert abs(energy[-20:].mean() - energy[:20].mean()) / energy[0] < 0.001

@@ -73,6 +73,31 @@ def test_halving_the_time_step_keeps_a_2s_object_trajectory(geometry, box):
     assert dev < 1e-3, f"deviation {dev * 1e3:.2f} mm"
 
 
+def test_bending_impulses_keep_the_trajectory(geometry, box):
+    """Bending applied as an impulse once per physics step (the derived default at d/2)
+    against every substep: the standard wave's 2 s membrane trajectory and the gentle
+    wave's box trajectory agree within the time-step-halving tests' tolerances (measured:
+    0.018 mm RMS, 0.14 mm at the 99.9th percentile, box 0.40 mm; halving the substep
+    moves them 0.032 mm, 0.37 mm and 0.64 mm)."""
+    held = MembraneArraySim(geometry)
+    assert held.bending_every == held.substeps == 2
+    every = MembraneArraySim(geometry, config=SimConfig(bending_every=1))
+    _, a = wave_trajectory(held, 2.0, 0.01, 1.0)
+    _, b = wave_trajectory(every, 2.0, 0.01, 1.0)
+    dev = np.linalg.norm(a - b, axis=-1)
+    rms, p99 = np.sqrt(np.mean(dev ** 2)), np.percentile(dev, 99.9)
+    assert rms < 1e-4 and p99 < 1e-3, f"rms {rms * 1e3:.3f} mm, 99.9 % {p99 * 1e3:.3f} mm"
+    oa, _ = wave_trajectory(MembraneArraySim(geometry, objects=[box]), 2.0, 0.004, 0.5)
+    ob, _ = wave_trajectory(MembraneArraySim(geometry, objects=[box],
+                                             config=SimConfig(bending_every=1)), 2.0, 0.004, 0.5)
+    dev = np.linalg.norm(oa - ob, axis=-1).max()
+    assert dev < 1e-3, f"box deviation {dev * 1e3:.2f} mm"
+    with pytest.raises(ValueError, match="must divide"):
+        MembraneArraySim(geometry, config=SimConfig(substeps=3, bending_every=2))
+    with pytest.raises(ValueError, match="bending_every"):
+        SimConfig(bending_every=0)
+
+
 def test_batched_envs_match_single_env_runs(geometry, box):
     rng = np.random.default_rng(3)
     poses = np.broadcast_to(MembraneArraySim(geometry, objects=[box]).default_object_poses(),
