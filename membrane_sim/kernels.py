@@ -721,16 +721,25 @@ def gather_fabric8(e: int, k: int, model: Model, flat: wp.array2d(dtype=float),
     ``fab_koff``. A gather per free node: lock nodes, whose forces nothing reads, get none,
     and no node is written twice."""
     acc = wp.vec3(0.0)
+    acc2 = wp.vec3(0.0)
     ks = float(0.0)
     q = model.fab_row[k]
     end = model.fab_row[k + 1]
-    while q < end:
+    while q + 1 < end:  # two running sums (see bending_row)
+        o = model.fab_off[q]
+        o2 = model.fab_off[q + 1]
+        acc = acc + wp.vec3(flat[e, o], flat[e, o + LANES], flat[e, o + 2 * LANES])
+        acc2 = acc2 + wp.vec3(flat[e, o2], flat[e, o2 + LANES], flat[e, o2 + 2 * LANES])
+        q += 2
+    if q < end:
         o = model.fab_off[q]
         acc = acc + wp.vec3(flat[e, o], flat[e, o + LANES], flat[e, o + 2 * LANES])
-        if want_stiff != 0:
+    if want_stiff != 0:
+        q = model.fab_row[k]
+        while q < end:
             ks = ks + flat[e, model.fab_koff[q]]
-        q += 1
-    return acc, ks
+            q += 1
+    return acc + acc2, ks
 
 
 @wp.func
@@ -778,18 +787,24 @@ def bending_row(e: int, k: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     stencils (``accumulate_bending``), gathered per node: no atomics, no lock-node rows.
     Lock-node columns are folded into their tips (``sim._bending_rows_folded``): a lock
     node is at ``tip + offset`` whenever this is evaluated."""
+    # Two running sums, two entries per iteration: one sum's chain of dependent adds
+    # sets the pace otherwise.
     acc = model.bend_const[k]
+    acc2 = wp.vec3(0.0)
     q = model.bend_row[k]
     end = model.bend_row[k + 1]
-    while q < end:
+    while q + 1 < end:
         acc = acc + x[e, model.bend_col[q]] * model.bend_val[q]
-        q += 1
+        acc2 = acc2 + x[e, model.bend_col[q + 1]] * model.bend_val[q + 1]
+        q += 2
+    if q < end:
+        acc = acc + x[e, model.bend_col[q]] * model.bend_val[q]
     q = model.bend_trow[k]
     end = model.bend_trow[k + 1]
     while q < end:
-        acc = acc + tips[e, model.bend_tcol[q]] * model.bend_tval[q]
+        acc2 = acc2 + tips[e, model.bend_tcol[q]] * model.bend_tval[q]
         q += 1
-    return acc
+    return acc + acc2
 
 
 # ----------------------------------------------------------------------------------
