@@ -7,10 +7,12 @@ two launch strategies (``membrane_sim.sim`` picks one):
 * ``simulate_fused`` - one thread per environment runs many substeps, looping over
   tips, nodes, triangles and contacts inside the kernel. Warp runs CPU kernels
   single-threaded with ~10-20 us launch overhead, so this is the CPU path: one launch
-  per ``step()`` call. Its orthotropic fabric loop (``accumulate_triangles8``) evaluates
+  per ``step()`` call. Its orthotropic fabric loop (``fabric_group8``) evaluates
   ``LANES`` = 8 triangles at once on ``vec8`` values, with selects for the scalar
-  routine's branches, so the compiler can use SIMD registers (same equations; tested
-  against ``fabric_triangle_forces``).
+  routine's branches, and stores the lane results whole, which is what lets the compiler
+  use SIMD registers (same equations; tested against ``fabric_triangle_forces``); one
+  pass per free node then gathers its lanes (``gather_fabric8``), adds gravity, drag,
+  the bending impulse and the contact accumulators, and integrates.
 * ``*_parallel`` kernels - one thread per (env, element); a substep is ~10 launches,
   captured in a CUDA graph by ``sim.py``. This is the GPU path (it also runs, slowly,
   on the CPU, which is how its equivalence with the fused path is tested).
