@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--substeps", type=int, default=None,
                         help="substeps per 0.5 ms physics step (count); default derived from "
                              "the fabric's stability bound (1 with --mass-scaling)")
+    parser.add_argument("--bending-every", type=int, default=None,
+                        help="substeps per bending impulse (count, must divide the substeps); "
+                             "default derived (once per physics step at d/2 and d/4)")
     parser.add_argument("--mass-scaling", action="store_true",
                         help="selective mass scaling: one substep at any mesh, extra inertia "
                              "on nodes that would be unstable (not the default model)")
@@ -105,10 +108,16 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--duration must be > 0 s")
     if args.substeps is not None and args.substeps < 1:
         raise SystemExit("--substeps must be >= 1 (count)")
+    if args.bending_every is not None and args.bending_every < 1:
+        raise SystemExit("--bending-every must be >= 1 (count)")
     fabric = load_fabric(args.fabric)
-    sim = standard_scene(n_envs=args.n_envs, divisor=args.divisor, device=args.device,
-                         fabric=fabric, config=SimConfig(substeps=args.substeps,
-                                                         mass_scaling=args.mass_scaling))
+    try:
+        sim = standard_scene(n_envs=args.n_envs, divisor=args.divisor, device=args.device,
+                             fabric=fabric, config=SimConfig(substeps=args.substeps,
+                                                             mass_scaling=args.mass_scaling,
+                                                             bending_every=args.bending_every))
+    except ValueError as err:
+        raise SystemExit(f"waves sim: {err}") from None
     geometry = sim.geometry
     rng = np.random.default_rng(args.seed)
     poses = np.broadcast_to(sim.default_object_poses(), (sim.n_envs, 1, 7)).copy()
@@ -119,8 +128,8 @@ def run(args: argparse.Namespace) -> int:
     start = sim.state().object_pos[:, 0].copy()
     print(f"waves sim: {sim.mesh.summary()}")
     print(f"  fabric {fabric.source}; physics dt {sim.physics_dt * 1e3:.2f} ms with "
-          f"{sim.substeps} substeps{' (mass scaling)' if args.mass_scaling else ''}; "
-          f"{sim.n_envs} env(s) on {sim.device}")
+          f"{sim.substeps} substeps{' (mass scaling)' if args.mass_scaling else ''}, a "
+          f"bending impulse every {sim.bending_every}; {sim.n_envs} env(s) on {sim.device}")
     print(f"  wave: amplitude {args.amplitude * 1e3:.1f} mm, wavelength "
           f"{args.wavelength * 1e3:.1f} mm, {args.frequency:g} Hz, heading {args.heading:g} deg")
     heading = math.radians(args.heading)

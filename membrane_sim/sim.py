@@ -66,9 +66,9 @@ class SimConfig:
     bending_every: substeps per bending impulse (the soft, linear bending force is applied
         as ``bending_every`` times its value on one substep in that many, see
         ``kernels``); None derives the largest divisor of ``substeps`` with
-        ``omega_b * bending_every * dt <= bending_hold_bound``, ``omega_b^2`` the largest
+        ``omega_b * bending_every * dt <= bending_interval_bound``, ``omega_b^2`` the largest
         Gershgorin bound of the bending stiffness over the node mass (1 = every substep).
-    bending_hold_bound: rad, the bound on ``omega_b`` times the impulse interval (derived
+    bending_interval_bound: rad, the bound on ``omega_b`` times the impulse interval (derived
         ``bending_every``).
     gravity: m/s^2, array frame.
     contact_stiffness: N/m^3, contact pressure per metre of penetration.
@@ -95,7 +95,7 @@ class SimConfig:
     mass_scaling: bool = False
     stability_safety: float = 0.95
     bending_every: int | None = None
-    bending_hold_bound: float = 0.5
+    bending_interval_bound: float = 0.5
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     contact_stiffness: float = 1.5e6
     contact_damping: float = 3.0e3
@@ -122,8 +122,8 @@ class SimConfig:
                                                or self.bending_every < 1):
             raise ValueError("bending_every must be a positive integer (substeps) or None, "
                              f"got {self.bending_every}")
-        if not self.bending_hold_bound >= 0:
-            raise ValueError("bending_hold_bound must be >= 0 (rad)")
+        if not self.bending_interval_bound >= 0:
+            raise ValueError("bending_interval_bound must be >= 0 (rad)")
         if self.broadphase_every < 1:
             raise ValueError("broadphase_every must be >= 1 (physics steps)")
         for name in ("contact_stiffness", "contact_damping", "friction", "friction_velocity",
@@ -797,7 +797,7 @@ def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.n
 def _bending_every(cfg: SimConfig, substeps: int, dt: float, kbend: np.ndarray,
                    mass: np.ndarray) -> int:
     """Substeps per bending impulse: ``cfg.bending_every`` if set, else the
-    largest divisor ``k`` of ``substeps`` with ``omega_b k dt <= cfg.bending_hold_bound``
+    largest divisor ``k`` of ``substeps`` with ``omega_b k dt <= cfg.bending_interval_bound``
     (``omega_b^2 = max kbend / mass``, the bending stiffness's Gershgorin bound over the
     free nodes' masses). Dividing ``substeps`` keeps every interval inside one physics
     step, so a reset or a state change between steps starts a fresh one."""
@@ -809,7 +809,7 @@ def _bending_every(cfg: SimConfig, substeps: int, dt: float, kbend: np.ndarray,
     omega = math.sqrt(float(np.max(kbend / mass))) if len(kbend) else 0.0
     best = 1
     for k in range(1, substeps + 1):
-        if substeps % k == 0 and omega * k * dt <= cfg.bending_hold_bound:
+        if substeps % k == 0 and omega * k * dt <= cfg.bending_interval_bound:
             best = k
     return best
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from control.cli import main
 from membrane_sim.cli import travelling_wave
@@ -19,7 +20,13 @@ def test_waves_sim_integrator_flags(tmp_path, capsys):
     assert main(["sim", "--duration", "0.05", "--mass-scaling", "--out", str(tmp_path)]) == 0
     assert "with 1 substeps (mass scaling)" in capsys.readouterr().out
     assert main(["sim", "--duration", "0.05", "--substeps", "3", "--out", str(tmp_path)]) == 0
-    assert "with 3 substeps;" in capsys.readouterr().out
+    assert "with 3 substeps, a bending impulse every 3;" in capsys.readouterr().out
+    assert main(["sim", "--duration", "0.05", "--bending-every", "1",
+                 "--out", str(tmp_path)]) == 0
+    assert "with 2 substeps, a bending impulse every 1;" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="must divide"):
+        main(["sim", "--duration", "0.05", "--substeps", "3", "--bending-every", "2",
+              "--out", str(tmp_path)])
 
 
 def test_travelling_wave_shape(geometry):
