@@ -564,7 +564,7 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     compiler emits SIMD arithmetic (Warp's CPU kernels are otherwise scalar); the branches
     there are selects here, with the same results. Padding lanes have zero area.
 
-    The results go to ``out[e, g]`` (forces on nodes 1 and 2 by component, then, with
+    The results go to ``out[e, g]`` (forces on nodes 0, 1 and 2 by component, then, with
     ``want_stiff``, the three stiffness row bounds), not straight to the nodes: whole
     vec8 stores are what LLVM's SLP vectoriser starts from, so storing them is what makes
     the arithmetic above SIMD (2x faster than scattering lane by lane from registers);
