@@ -1384,7 +1384,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             if want_stiff != 0:
                 kn = kn + model.node_kbend[n]
                 state.stiff[e, n] = kn
-                inertia = wp.max(inertia, kn * p.mass_scale)
+                inertia = node_inertia(n, e, model, state, p)
             v = vn + fn * (dt / (inertia + dt * (model.node_damp[n] + state.d_extra[e, n])))
             state.f_extra[e, n] = wp.vec3(0.0)
             state.d_extra[e, n] = 0.0
