@@ -247,6 +247,48 @@ class State:
 
 
 # ----------------------------------------------------------------------------------
+# raw element access for the hot loops
+# ----------------------------------------------------------------------------------
+# ``a[i]`` / ``a[e, i]`` in a Warp kernel wraps negative indices (``if (i < 0) i +=
+# shape``) and multiplies each index by the array's runtime byte stride; in the fused CPU
+# kernel's gathers that is most of a load's cost and it keeps LLVM from vectorising
+# around it. These accessors skip both: indices must be in range and non-negative, and the
+# last dimension contiguous (``sim.py`` allocates every array it passes with
+# ``wp.zeros``/``wp.array``, which are, and checks it). Same values as the indexing
+# operator; plain C++, so they compile for CUDA as well.
+_ROW = ("(reinterpret_cast<decltype(a.data)>(reinterpret_cast<char*>(a.data)"
+        " + size_t(e) * size_t(a.strides[0])))")
+
+
+@wp.func_native("return a.data[i];")
+def ld_i32(a: wp.array(dtype=wp.int32), i: int) -> wp.int32: ...
+
+
+@wp.func_native("return a.data[i];")
+def ld_f32(a: wp.array(dtype=float), i: int) -> float: ...
+
+
+@wp.func_native("return a.data[i];")
+def ld_vec3(a: wp.array(dtype=wp.vec3), i: int) -> wp.vec3: ...
+
+
+@wp.func_native(f"return {_ROW}[i];")
+def row_f32(a: wp.array2d(dtype=float), e: int, i: int) -> float: ...
+
+
+@wp.func_native(f"return {_ROW}[i];")
+def row_vec3(a: wp.array2d(dtype=wp.vec3), e: int, i: int) -> wp.vec3: ...
+
+
+@wp.func_native(f"{_ROW}[i] = value;")
+def set_row_f32(a: wp.array2d(dtype=float), e: int, i: int, value: float): ...
+
+
+@wp.func_native(f"{_ROW}[i] = value;")
+def set_row_vec3(a: wp.array2d(dtype=wp.vec3), e: int, i: int, value: wp.vec3): ...
+
+
+# ----------------------------------------------------------------------------------
 # constitutive helpers (value functions: small arguments, cheap calls)
 # ----------------------------------------------------------------------------------
 @wp.func
@@ -585,12 +627,12 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     w2y = vec8f()
     w2z = vec8f()
     for j in range(LANES):
-        p0 = x[e, nn[j]]
-        d1 = x[e, n1[j]] - p0
-        d2 = x[e, n2[j]] - p0
-        q0 = v[e, nn[j]]
-        u1 = v[e, n1[j]] - q0
-        u2 = v[e, n2[j]] - q0
+        p0 = row_vec3(x, e, nn[j])
+        d1 = row_vec3(x, e, n1[j]) - p0
+        d2 = row_vec3(x, e, n2[j]) - p0
+        q0 = row_vec3(v, e, nn[j])
+        u1 = row_vec3(v, e, n1[j]) - q0
+        u2 = row_vec3(v, e, n2[j]) - q0
         e1x[j] = d1[0]
         e1y[j] = d1[1]
         e1z[j] = d1[2]
@@ -725,21 +767,24 @@ def gather_fabric8(e: int, k: int, model: Model, flat: wp.array2d(dtype=float),
     acc = wp.vec3(0.0)
     acc2 = wp.vec3(0.0)
     ks = float(0.0)
-    q = model.fab_row[k]
-    end = model.fab_row[k + 1]
+    q = ld_i32(model.fab_row, k)
+    end = ld_i32(model.fab_row, k + 1)
     while q + 1 < end:  # two running sums (see bending_row)
-        o = model.fab_off[q]
-        o2 = model.fab_off[q + 1]
-        acc = acc + wp.vec3(flat[e, o], flat[e, o + LANES], flat[e, o + 2 * LANES])
-        acc2 = acc2 + wp.vec3(flat[e, o2], flat[e, o2 + LANES], flat[e, o2 + 2 * LANES])
+        o = ld_i32(model.fab_off, q)
+        o2 = ld_i32(model.fab_off, q + 1)
+        acc = acc + wp.vec3(row_f32(flat, e, o), row_f32(flat, e, o + LANES),
+                            row_f32(flat, e, o + 2 * LANES))
+        acc2 = acc2 + wp.vec3(row_f32(flat, e, o2), row_f32(flat, e, o2 + LANES),
+                              row_f32(flat, e, o2 + 2 * LANES))
         q += 2
     if q < end:
-        o = model.fab_off[q]
-        acc = acc + wp.vec3(flat[e, o], flat[e, o + LANES], flat[e, o + 2 * LANES])
+        o = ld_i32(model.fab_off, q)
+        acc = acc + wp.vec3(row_f32(flat, e, o), row_f32(flat, e, o + LANES),
+                            row_f32(flat, e, o + 2 * LANES))
     if want_stiff != 0:
-        q = model.fab_row[k]
+        q = ld_i32(model.fab_row, k)
         while q < end:
-            ks = ks + flat[e, model.fab_koff[q]]
+            ks = ks + row_f32(flat, e, ld_i32(model.fab_koff, q))
             q += 1
     return acc + acc2, ks
 
@@ -791,20 +836,21 @@ def bending_row(e: int, k: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     node is at ``tip + offset`` whenever this is evaluated."""
     # Two running sums, two entries per iteration: one sum's chain of dependent adds
     # sets the pace otherwise.
-    acc = model.bend_const[k]
+    acc = ld_vec3(model.bend_const, k)
     acc2 = wp.vec3(0.0)
-    q = model.bend_row[k]
-    end = model.bend_row[k + 1]
+    q = ld_i32(model.bend_row, k)
+    end = ld_i32(model.bend_row, k + 1)
     while q + 1 < end:
-        acc = acc + x[e, model.bend_col[q]] * model.bend_val[q]
-        acc2 = acc2 + x[e, model.bend_col[q + 1]] * model.bend_val[q + 1]
+        acc = acc + row_vec3(x, e, ld_i32(model.bend_col, q)) * ld_f32(model.bend_val, q)
+        acc2 = acc2 + (row_vec3(x, e, ld_i32(model.bend_col, q + 1))
+                       * ld_f32(model.bend_val, q + 1))
         q += 2
     if q < end:
-        acc = acc + x[e, model.bend_col[q]] * model.bend_val[q]
-    q = model.bend_trow[k]
-    end = model.bend_trow[k + 1]
+        acc = acc + row_vec3(x, e, ld_i32(model.bend_col, q)) * ld_f32(model.bend_val, q)
+    q = ld_i32(model.bend_trow, k)
+    end = ld_i32(model.bend_trow, k + 1)
     while q < end:
-        acc2 = acc2 + tips[e, model.bend_tcol[q]] * model.bend_tval[q]
+        acc2 = acc2 + row_vec3(tips, e, ld_i32(model.bend_tcol, q)) * ld_f32(model.bend_tval, q)
         q += 1
     return acc + acc2
 
