@@ -1305,17 +1305,17 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # 1. servo tips and rigid lock patches
         vmax = float(0.0)
         for t in range(n_tips):
-            old = state.tips[e, t]
-            new = old + (state.targets[e, t] - old) * p.servo_alpha
-            state.tips[e, t] = new
+            old = row_vec3(state.tips, e, t)
+            new = old + (row_vec3(state.targets, e, t) - old) * p.servo_alpha
+            set_row_vec3(state.tips, e, t, new)
             tv = (new - old) / dt
-            state.tip_vel[e, t] = tv
+            set_row_vec3(state.tip_vel, e, t, tv)
             vmax = wp.max(vmax, wp.length(tv))
             # this tip's lock nodes (contiguous in the per-tip lists)
-            for q in range(model.tip_lock_row[t], model.tip_lock_row[t + 1]):
-                n = model.tip_lock_node[q]
-                state.x[e, n] = new + model.tip_lock_offset[q]
-                state.v[e, n] = tv
+            for q in range(ld_i32(model.tip_lock_row, t), ld_i32(model.tip_lock_row, t + 1)):
+                n = ld_i32(model.tip_lock_node, q)
+                set_row_vec3(state.x, e, n, new + ld_vec3(model.tip_lock_offset, q))
+                set_row_vec3(state.v, e, n, tv)
                 if fab.kind != 0:  # the isotropic triangles also add to lock nodes
                     state.f_extra[e, n] = wp.vec3(0.0)
                     state.k_extra[e, n] = 0.0
@@ -1416,31 +1416,33 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         max2 = p.max_speed * p.max_speed
         v2max = float(0.0)
         for k in range(n_free):
-            n = model.free_nodes[k]
-            vn = state.v[e, n]
-            fn = p.gravity * model.node_mass[n] - vn * model.node_drag[n] + state.f_extra[e, n]
-            kn = state.k_extra[e, n]
+            n = ld_i32(model.free_nodes, k)
+            vn = row_vec3(state.v, e, n)
+            mass = ld_f32(model.node_mass, n)
+            fn = p.gravity * mass - vn * ld_f32(model.node_drag, n) + row_vec3(state.f_extra, e, n)
+            kn = row_f32(state.k_extra, e, n)
             if has_bending:
                 fn = fn - bending_row(e, k, model, state.x, state.tips) * bend_scale
             if simd:
                 ff, kf = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
                 fn = fn + ff
                 kn = kn + kf
-            inertia = model.node_mass[n]
+            inertia = mass
             if want_stiff != 0:
                 kn = kn + model.node_kbend[n]
                 state.stiff[e, n] = kn
                 inertia = node_inertia(n, e, model, state, p)
-            v = vn + fn * (dt / (inertia + dt * (model.node_damp[n] + state.d_extra[e, n])))
-            state.f_extra[e, n] = wp.vec3(0.0)
-            state.d_extra[e, n] = 0.0
-            state.k_extra[e, n] = 0.0
+            v = vn + fn * (dt / (inertia + dt * (ld_f32(model.node_damp, n)
+                                                 + row_f32(state.d_extra, e, n))))
+            set_row_vec3(state.f_extra, e, n, wp.vec3(0.0))
+            set_row_f32(state.d_extra, e, n, 0.0)
+            set_row_f32(state.k_extra, e, n, 0.0)
             s2 = wp.dot(v, v)
             if not (s2 <= max2):  # also catches NaN
                 state.status[e] = state.substep[e] + 1
             v2max = wp.max(v2max, s2)
-            state.v[e, n] = v
-            state.x[e, n] = state.x[e, n] + v * dt
+            set_row_vec3(state.v, e, n, v)
+            set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
         vmax = wp.sqrt(v2max)
         omax = float(0.0)
         for o in range(n_obj):
