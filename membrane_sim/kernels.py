@@ -288,6 +288,14 @@ def set_row_f32(a: wp.array2d(dtype=float), e: int, i: int, value: float): ...
 def set_row_vec3(a: wp.array2d(dtype=wp.vec3), e: int, i: int, value: wp.vec3): ...
 
 
+@wp.func_native(f"return {_ROW}[i];")
+def row_vec8f(a: wp.array2d(dtype=vec8f), e: int, i: int) -> vec8f: ...
+
+
+@wp.func_native(f"return {_ROW}[i];")
+def row_vec8i(a: wp.array2d(dtype=vec8i), e: int, i: int) -> vec8i: ...
+
+
 # ----------------------------------------------------------------------------------
 # constitutive helpers (value functions: small arguments, cheap calls)
 # ----------------------------------------------------------------------------------
@@ -611,9 +619,9 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     vec8 stores are what LLVM's SLP vectoriser starts from, so storing them is what makes
     the arithmetic above SIMD (2x faster than scattering lane by lane from registers);
     ``gather_fabric8`` then sums them per free node."""
-    nn = model.tri8_node[g, 0]
-    n1 = model.tri8_node[g, 1]
-    n2 = model.tri8_node[g, 2]
+    nn = row_vec8i(model.tri8_node, g, 0)
+    n1 = row_vec8i(model.tri8_node, g, 1)
+    n2 = row_vec8i(model.tri8_node, g, 2)
     e1x = vec8f()
     e1y = vec8f()
     e1z = vec8f()
@@ -645,11 +653,11 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
         w2x[j] = u2[0]
         w2y[j] = u2[1]
         w2z[j] = u2[2]
-    a0 = model.tri8_coef[g, 0]
-    a1 = model.tri8_coef[g, 1]
-    b0 = model.tri8_coef[g, 2]
-    b1 = model.tri8_coef[g, 3]
-    area = model.tri8_coef[g, 4]
+    a0 = row_vec8f(model.tri8_coef, g, 0)
+    a1 = row_vec8f(model.tri8_coef, g, 1)
+    b0 = row_vec8f(model.tri8_coef, g, 2)
+    b1 = row_vec8f(model.tri8_coef, g, 3)
+    area = row_vec8f(model.tri8_coef, g, 4)
     one = vec8f(1.0)
     fax = wp.cw_mul(e1x, a0) + wp.cw_mul(e2x, a1)
     fay = wp.cw_mul(e1y, a0) + wp.cw_mul(e2y, a1)
