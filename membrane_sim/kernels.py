@@ -296,6 +296,38 @@ def row_vec8f(a: wp.array2d(dtype=vec8f), e: int, i: int) -> vec8f: ...
 def row_vec8i(a: wp.array2d(dtype=vec8i), e: int, i: int) -> vec8i: ...
 
 
+_CELL = ("(reinterpret_cast<decltype(a.data)>(reinterpret_cast<char*>(a.data)"
+         " + size_t(e) * size_t(a.strides[0]) + size_t(o) * size_t(a.strides[1])))")
+
+
+@wp.func_native(f"return {_CELL}[i];")
+def cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int) -> wp.int32: ...
+
+
+@wp.func_native(f"return {_CELL}[i];")
+def cell_f32(a: wp.array3d(dtype=float), e: int, o: int, i: int) -> float: ...
+
+
+@wp.func_native(f"const auto& g = {_CELL}[i]; return wp::vec4(g.lo[0], g.lo[1], g.hi[0], g.hi[1]);")
+def entry_box(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> wp.vec4: ...
+
+
+@wp.func_native(f"return {_CELL}[i].hi[2];")
+def entry_top(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> float: ...
+
+
+@wp.func_native(f"return {_CELL}[i].tri;")
+def entry_tri(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> wp.int32: ...
+
+
+@wp.func_native(f"return {_ROW}[i];")
+def row_vec4(a: wp.array2d(dtype=wp.vec4), e: int, i: int) -> wp.vec4: ...
+
+
+@wp.func_native(f"return {_ROW}[i];")
+def row_i32(a: wp.array2d(dtype=wp.int32), e: int, i: int) -> wp.int32: ...
+
+
 # ----------------------------------------------------------------------------------
 # constitutive helpers (value functions: small arguments, cheap calls)
 # ----------------------------------------------------------------------------------
@@ -945,30 +977,30 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
     ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
     iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
     cell = iy * GRID + ix
-    if pw[2] > grid_zmax[e, o, cell]:  # the cell's top already includes reach + margin
+    if pw[2] > cell_f32(grid_zmax, e, o, cell):  # the cell's top includes reach + margin
         return best_t, best_b, best_n, best_pen
-    count = grid_count[e, o, cell]
+    count = cell_i32(grid_count, e, o, cell)
     for k in range(count):
-        entry = grid_entry[e, o, cell * GRID_SLOTS + k]
-        lo = entry.lo
-        hi = entry.hi
+        slot = cell * GRID_SLOTS + k
+        box = entry_box(grid_entry, e, o, slot)
         # The boxes were grown by sample radius + skin + margin at the rebuild.
-        if pw[0] < lo[0] or pw[0] > hi[0] or pw[1] < lo[1] or pw[1] > hi[1] or pw[2] > hi[2]:
+        if (pw[0] < box[0] or pw[0] > box[2] or pw[1] < box[1] or pw[1] > box[3]
+                or pw[2] > entry_top(grid_entry, e, o, slot)):
             continue
-        t = entry.tri
+        t = entry_tri(grid_entry, e, o, slot)
         # Exact early outs before the closest point (they only skip triangles whose
         # penetration below would be 0): the plane distance bounds the distance to the
         # triangle from below, and a sample deeper than depth_max under the plane is
         # never pushed (a degenerate triangle's plane puts every sample far above it);
         # above the plane, the current (ungrown) box grown by the reach.
-        pl = tri_plane[e, t]
+        pl = row_vec4(tri_plane, e, t)
         nrm = wp.vec3(pl[0], pl[1], pl[2])
         sp = wp.dot(pw, nrm) - pl[3]
         if sp >= reach or sp <= -depth_max:
             continue
-        a = x[e, tri[t, 0]]
-        b = x[e, tri[t, 1]]
-        c = x[e, tri[t, 2]]
+        a = row_vec3(x, e, row_i32(tri, t, 0))
+        b = row_vec3(x, e, row_i32(tri, t, 1))
+        c = row_vec3(x, e, row_i32(tri, t, 2))
         if sp >= 0.0:
             if (pw[0] < wp.min(wp.min(a[0], b[0]), c[0]) - reach
                     or pw[0] > wp.max(wp.max(a[0], b[0]), c[0]) + reach
