@@ -1036,8 +1036,8 @@ def triangle_plane(e: int, t: int, tri: wp.array2d(dtype=wp.int32),
                    x: wp.array2d(dtype=wp.vec3)):
     """Unit normal and offset (n, n . a) of triangle t's plane at the current positions;
     a degenerate triangle gets (0, -1e30): every point is then far above it."""
-    a = x[e, tri[t, 0]]
-    nrm = wp.cross(x[e, tri[t, 1]] - a, x[e, tri[t, 2]] - a)
+    a = row_vec3(x, e, row_i32(tri, t, 0))
+    nrm = wp.cross(row_vec3(x, e, row_i32(tri, t, 1)) - a, row_vec3(x, e, row_i32(tri, t, 2)) - a)
     ln = wp.length(nrm)
     if ln < 1.0e-14:
         return wp.vec4(0.0, 0.0, 0.0, -1.0e30)
@@ -1386,7 +1386,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.obj_damp_ang[e, o] = 0.0
         for o in range(n_obj):
             for k in range(state.cand_count[e, o]):
-                t = state.cand_tri[e, o, k]
+                t = cell_i32(state.cand_tri, e, o, k)
                 state.tri_plane[e, t] = triangle_plane(e, t, model.tri, state.x)
         for o in range(n_obj):
             if state.lost[e, o] == 0:
@@ -1407,7 +1407,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                 has_domes = p.dome_height > 0.0
                 for j in range(start, start + model.obj_sample_count[o]):
                     # Same physics as sample_contacts, inlined (no struct copies per call).
-                    r = wp.quat_rotate(rot, model.samples[j])
+                    r = wp.quat_rotate(rot, ld_vec3(model.samples, j))
                     pw = pos + r
                     if n_obj > 1:
                         vp0 = vel + wp.cross(angvel, r)
