@@ -98,9 +98,8 @@ def _contact(model: K.Model, state: K.State, p: K.Params, reps: int):
     e = wp.tid()
     for _r in range(reps):
         for o in range(state.obj_pos.shape[1]):
-            for k in range(state.cand_count[e, o]):
-                t = state.cand_tri[e, o, k]
-                state.tri_plane[e, t] = K.triangle_plane(e, t, model.tri, state.x)
+            K.candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
+                               state)
             for j in range(model.obj_sample_count[o]):
                 K.sample_contacts(e, o, model.obj_sample_start[o] + j, model, state, p)
 
@@ -161,7 +160,7 @@ def main() -> None:
     m, s, p, fab = sim._model, sim._state, sim._params, sim._fabric_struct
     saved = {name: getattr(s, name).numpy().copy()
              for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max",
-                          "f_extra", "d_extra", "k_extra", "tri_plane")}
+                          "f_extra", "d_extra", "k_extra", "cand_plane", "cand_box")}
     parts = {
         "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat),
         "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat),

@@ -96,16 +96,6 @@ TIP_SLOTS = 4        # dome caps per grid cell
 
 
 @wp.struct
-class GridEntry:
-    """One triangle binned in a contact-grid cell, with its bounding box at the rebuild
-    grown by sample radius + skin + margin (m): stored with the entry so that a sample's
-    scan of its cell reads one contiguous run of memory."""
-    lo: wp.vec2               # x, y min
-    hi: wp.vec3               # x, y, z max
-    tri: wp.int32
-
-
-@wp.struct
 class Fabric:
     kind: int                 # 0 orthotropic, 1 isotropic
     warp_e0: float            # N/m
@@ -227,12 +217,15 @@ class State:
     grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), cell size (m)
     grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: overflow
     grid_zmax: wp.array3d(dtype=float)      # (E, n_obj, GRID*GRID) m
-    grid_entry: wp.array3d(dtype=GridEntry)  # (E, n_obj, GRID*GRID*GRID_SLOTS)
+    grid_cand: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*GRID_SLOTS) candidate
+                                            # indices (into cand_tri) binned per cell
     near_zmax: wp.array2d(dtype=float)      # (E, n_obj) m, highest membrane/dome point near
     grid_overflow: wp.array(dtype=wp.int32)  # (E,) triangles dropped from full grid cells
-    tri_plane: wp.array2d(dtype=wp.vec4)    # (E, n_tri) candidates' unit normal, n . x0 (m),
-                                            # this substep
     cand_tri: wp.array3d(dtype=wp.int32)    # (E, n_obj, n_tri) triangles binned at the rebuild
+    cand_plane: wp.array3d(dtype=wp.vec4)   # (E, n_obj, n_tri) this substep: each candidate's
+                                            # unit normal and n . x0 (m),
+    cand_box: wp.array3d(dtype=wp.vec4)     # and its xy box grown by the object's reach (m):
+                                            # x min, y min, x max, y max
     cand_count: wp.array2d(dtype=wp.int32)  # (E, n_obj)
     near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*TIP_SLOTS) domes per cell
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
@@ -308,16 +301,12 @@ def cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int) -> wp.int32:
 def cell_f32(a: wp.array3d(dtype=float), e: int, o: int, i: int) -> float: ...
 
 
-@wp.func_native(f"const auto& g = {_CELL}[i]; return wp::vec4(g.lo[0], g.lo[1], g.hi[0], g.hi[1]);")
-def entry_box(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> wp.vec4: ...
+@wp.func_native(f"return {_CELL}[i];")
+def cell_vec4(a: wp.array3d(dtype=wp.vec4), e: int, o: int, i: int) -> wp.vec4: ...
 
 
-@wp.func_native(f"return {_CELL}[i].hi[2];")
-def entry_top(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> float: ...
-
-
-@wp.func_native(f"return {_CELL}[i].tri;")
-def entry_tri(a: wp.array3d(dtype=GridEntry), e: int, o: int, i: int) -> wp.int32: ...
+@wp.func_native(f"{_CELL}[i] = value;")
+def set_cell_vec4(a: wp.array3d(dtype=wp.vec4), e: int, o: int, i: int, value: wp.vec4): ...
 
 
 @wp.func_native(f"return {_ROW}[i];")
@@ -963,12 +952,15 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
                             grid_origin: wp.array2d(dtype=wp.vec3),
                             grid_count: wp.array3d(dtype=wp.int32),
                             grid_zmax: wp.array3d(dtype=float),
-                            grid_entry: wp.array3d(dtype=GridEntry),
-                            tri_plane: wp.array2d(dtype=wp.vec4)):
+                            grid_cand: wp.array3d(dtype=wp.int32),
+                            cand_tri: wp.array3d(dtype=wp.int32),
+                            cand_plane: wp.array3d(dtype=wp.vec4),
+                            cand_box: wp.array3d(dtype=wp.vec4)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
     binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m).
-    ``tri_plane`` holds each candidate's unit normal and plane offset at the current
-    positions (``triangle_plane``, computed once per substep, not once per sample)."""
+    ``cand_plane``/``cand_box`` hold each candidate's plane and reach-grown xy box at the
+    current positions (``candidate_frame``, computed once per substep, not once per
+    sample)."""
     best_pen = float(0.0)
     best_t = int(-1)
     best_b = wp.vec3(0.0)
@@ -981,32 +973,25 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
         return best_t, best_b, best_n, best_pen
     count = cell_i32(grid_count, e, o, cell)
     for k in range(count):
-        slot = cell * GRID_SLOTS + k
-        box = entry_box(grid_entry, e, o, slot)
-        # The boxes were grown by sample radius + skin + margin at the rebuild.
-        if (pw[0] < box[0] or pw[0] > box[2] or pw[1] < box[1] or pw[1] > box[3]
-                or pw[2] > entry_top(grid_entry, e, o, slot)):
-            continue
-        t = entry_tri(grid_entry, e, o, slot)
+        c_k = cell_i32(grid_cand, e, o, cell * GRID_SLOTS + k)
         # Exact early outs before the closest point (they only skip triangles whose
-        # penetration below would be 0): the plane distance bounds the distance to the
-        # triangle from below, and a sample deeper than depth_max under the plane is
-        # never pushed (a degenerate triangle's plane puts every sample far above it);
-        # above the plane, the current (ungrown) box grown by the reach.
-        pl = row_vec4(tri_plane, e, t)
+        # penetration would be 0): a sample outside the triangle's current xy box grown
+        # by the reach is farther than the reach from it (above the plane) and does not
+        # project into it (below); the plane distance bounds the distance to the triangle
+        # from below, and a sample deeper than depth_max under the plane is never pushed
+        # (a degenerate triangle's plane puts every sample far above it).
+        box = cell_vec4(cand_box, e, o, c_k)
+        if pw[0] < box[0] or pw[0] > box[2] or pw[1] < box[1] or pw[1] > box[3]:
+            continue
+        pl = cell_vec4(cand_plane, e, o, c_k)
         nrm = wp.vec3(pl[0], pl[1], pl[2])
         sp = wp.dot(pw, nrm) - pl[3]
         if sp >= reach or sp <= -depth_max:
             continue
+        t = cell_i32(cand_tri, e, o, c_k)
         a = row_vec3(x, e, row_i32(tri, t, 0))
         b = row_vec3(x, e, row_i32(tri, t, 1))
         c = row_vec3(x, e, row_i32(tri, t, 2))
-        if sp >= 0.0:
-            if (pw[0] < wp.min(wp.min(a[0], b[0]), c[0]) - reach
-                    or pw[0] > wp.max(wp.max(a[0], b[0]), c[0]) + reach
-                    or pw[1] < wp.min(wp.min(a[1], b[1]), c[1]) - reach
-                    or pw[1] > wp.max(wp.max(a[1], b[1]), c[1]) + reach):
-                continue
         bc = closest_point_barycentric(pw, a, b, c)
         q = a * bc[0] + b * bc[1] + c * bc[2]
         diff = pw - q
@@ -1032,17 +1017,34 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
 
 
 @wp.func
-def triangle_plane(e: int, t: int, tri: wp.array2d(dtype=wp.int32),
-                   x: wp.array2d(dtype=wp.vec3)):
-    """Unit normal and offset (n, n . a) of triangle t's plane at the current positions;
-    a degenerate triangle gets (0, -1e30): every point is then far above it."""
+def candidate_frames(e: int, o: int, reach: float, tri: wp.array2d(dtype=wp.int32),
+                     x: wp.array2d(dtype=wp.vec3), state: State):
+    """Plane and reach-grown xy box of each of object o's candidate triangles at the
+    current positions, once per substep (fused path; ``frames_parallel`` on CUDA)."""
+    for k in range(state.cand_count[e, o]):
+        candidate_frame(e, o, k, reach, tri, x, state)
+
+
+@wp.func
+def candidate_frame(e: int, o: int, k: int, reach: float, tri: wp.array2d(dtype=wp.int32),
+                    x: wp.array2d(dtype=wp.vec3), state: State):
+    """Candidate k of object o: unit normal and offset (n, n . a) of its triangle's plane
+    (a degenerate triangle gets (0, -1e30): every point is then far above it) and its
+    xy box grown by ``reach`` (m), at the current positions."""
+    t = cell_i32(state.cand_tri, e, o, k)
     a = row_vec3(x, e, row_i32(tri, t, 0))
-    nrm = wp.cross(row_vec3(x, e, row_i32(tri, t, 1)) - a, row_vec3(x, e, row_i32(tri, t, 2)) - a)
+    b = row_vec3(x, e, row_i32(tri, t, 1))
+    c = row_vec3(x, e, row_i32(tri, t, 2))
+    nrm = wp.cross(b - a, c - a)
     ln = wp.length(nrm)
-    if ln < 1.0e-14:
-        return wp.vec4(0.0, 0.0, 0.0, -1.0e30)
-    nrm = nrm / ln
-    return wp.vec4(nrm[0], nrm[1], nrm[2], wp.dot(nrm, a))
+    plane = wp.vec4(0.0, 0.0, 0.0, -1.0e30)
+    if ln >= 1.0e-14:
+        nrm = nrm / ln
+        plane = wp.vec4(nrm[0], nrm[1], nrm[2], wp.dot(nrm, a))
+    set_cell_vec4(state.cand_plane, e, o, k, plane)
+    set_cell_vec4(state.cand_box, e, o, k, wp.vec4(
+        wp.min(wp.min(a[0], b[0]), c[0]) - reach, wp.min(wp.min(a[1], b[1]), c[1]) - reach,
+        wp.max(wp.max(a[0], b[0]), c[0]) + reach, wp.max(wp.max(a[1], b[1]), c[1]) + reach))
 
 
 @wp.func
@@ -1153,8 +1155,9 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     if pw[2] <= state.near_zmax[e, o]:
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_origin, state.grid_count,
-                                                  state.grid_zmax, state.grid_entry,
-                                                  state.tri_plane)
+                                                  state.grid_zmax, state.grid_cand,
+                                                  state.cand_tri, state.cand_plane,
+                                                  state.cand_box)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -1217,12 +1220,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         if c[2] - half > hi_z:
             continue
-        entry = GridEntry()
-        entry.lo = wp.vec2(lo_x, lo_y)
-        entry.hi = wp.vec3(hi_x, hi_y, hi_z)
-        entry.tri = t
         state.cand_tri[e, o, n_cand] = t
-        n_cand += 1
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
         ix1 = wp.clamp(int(wp.floor((hi_x - x0) / cs)), 0, GRID - 1)
         iy0 = wp.clamp(int(wp.floor((lo_y - y0) / cs)), 0, GRID - 1)
@@ -1233,11 +1231,12 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 cell = iy * GRID + ix
                 n = state.grid_count[e, o, cell]
                 if n < GRID_SLOTS:
-                    state.grid_entry[e, o, cell * GRID_SLOTS + n] = entry
+                    state.grid_cand[e, o, cell * GRID_SLOTS + n] = n_cand
                     state.grid_count[e, o, cell] = n + 1
                 else:
                     state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
                 state.grid_zmax[e, o, cell] = wp.max(state.grid_zmax[e, o, cell], hi_z)
+        n_cand += 1
     dome_base = wp.sqrt(wp.max(2.0 * p.dome_radius * p.dome_height
                                - p.dome_height * p.dome_height, 0.0))
     if p.dome_height > 0.0:
@@ -1385,9 +1384,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.obj_damp[e, o] = wp.mat33(0.0)
             state.obj_damp_ang[e, o] = 0.0
         for o in range(n_obj):
-            for k in range(state.cand_count[e, o]):
-                t = cell_i32(state.cand_tri, e, o, k)
-                state.tri_plane[e, t] = triangle_plane(e, t, model.tri, state.x)
+            candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
+                             state)
         for o in range(n_obj):
             if state.lost[e, o] == 0:
                 force = wp.vec3(0.0)
@@ -1418,8 +1416,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
                     fj = wp.vec3(0.0)
                     tm, bc, nrm, pen = membrane_contact_search(
                         e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
-                        state.grid_count, state.grid_zmax, state.grid_entry,
-                        state.tri_plane)
+                        state.grid_count, state.grid_zmax, state.grid_cand, state.cand_tri,
+                        state.cand_plane, state.cand_box)
                     if tm >= 0:
                         i0 = model.tri[tm, 0]
                         i1 = model.tri[tm, 1]
@@ -1584,10 +1582,10 @@ def objects_prepare_parallel(state: State):
 
 
 @wp.kernel
-def planes_parallel(model: Model, state: State):
-    e, k = wp.tid()
-    t = model.contact_tri[k]
-    state.tri_plane[e, t] = triangle_plane(e, t, model.tri, state.x)
+def frames_parallel(model: Model, state: State, p: Params):
+    e, o, k = wp.tid()
+    if k < state.cand_count[e, o]:
+        candidate_frame(e, o, k, model.obj_sample_radius[o] + p.skin, model.tri, state.x, state)
 
 
 @wp.kernel

@@ -410,12 +410,12 @@ class MembraneArraySim(Array):
         s.grid_origin = wp.zeros((E, n_o), dtype=wp.vec3, device=dev)
         s.grid_count = wp.zeros((E, n_o, G2), dtype=wp.int32, device=dev)
         s.grid_zmax = wp.zeros((E, n_o, G2), dtype=float, device=dev)
-        s.grid_entry = wp.zeros((E, n_o, G2 * K.GRID_SLOTS), dtype=K.GridEntry, device=dev)
+        s.grid_cand = wp.zeros((E, n_o, G2 * K.GRID_SLOTS), dtype=wp.int32, device=dev)
         s.grid_overflow = wp.zeros(E, dtype=wp.int32, device=dev)
-        s.tri_plane = wp.zeros((E, mesh.n_triangles if n_obj else 0), dtype=wp.vec4,
-                               device=dev)
-        s.cand_tri = wp.zeros((E, n_o, mesh.n_triangles if n_obj else 0), dtype=wp.int32,
-                              device=dev)
+        n_cand = mesh.n_triangles if n_obj else 0
+        s.cand_tri = wp.zeros((E, n_o, n_cand), dtype=wp.int32, device=dev)
+        s.cand_plane = wp.zeros((E, n_o, n_cand), dtype=wp.vec4, device=dev)
+        s.cand_box = wp.zeros((E, n_o, n_cand), dtype=wp.vec4, device=dev)
         s.cand_count = wp.zeros((E, n_o), dtype=wp.int32, device=dev)
         s.near_zmax = wp.zeros((E, n_o), dtype=float, device=dev)
         s.near_tip = wp.zeros((E, n_o, G2 * K.TIP_SLOTS), dtype=wp.int32, device=dev)
@@ -645,8 +645,8 @@ class MembraneArraySim(Array):
                 max_s = int(max(o.n_samples for o in self.objects))
                 wp.launch(K.objects_prepare_parallel, dim=(E, self.n_objects), inputs=[s],
                           device=dev)
-                wp.launch(K.planes_parallel, dim=(E, m.contact_tri.shape[0]), inputs=[m, s],
-                          device=dev)
+                wp.launch(K.frames_parallel, dim=(E, self.n_objects, m.contact_tri.shape[0]),
+                          inputs=[m, s, p], device=dev)
                 wp.launch(K.contacts_parallel, dim=(E, self.n_objects, max_s), inputs=[m, s, p],
                           device=dev)
             wp.launch(K.integrate_nodes_parallel, dim=(E, m.free_nodes.shape[0]),
