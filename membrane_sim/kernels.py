@@ -1189,11 +1189,24 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         state.near_zmax[e, o] = -1.0e9
         state.cand_count[e, o] = 0
         return
-    c = state.obj_pos[e, o]
-    half = model.obj_bound_radius[o] + p.broadphase_margin + p.skin
+    # The grid covers where the object's sample centres can be until the next rebuild:
+    # their current box grown by the margin (the motion bound) and the skin, squared up.
+    pos = state.obj_pos[e, o]
+    rot = state.obj_rot[e, o]
+    lo = wp.vec3(1.0e30)
+    hi = wp.vec3(-1.0e30)
+    start = model.obj_sample_start[o]
+    for j in range(start, start + model.obj_sample_count[o]):
+        pw = pos + wp.quat_rotate(rot, ld_vec3(model.samples, j))
+        lo = wp.min(lo, pw)
+        hi = wp.max(hi, pw)
+    pad = p.broadphase_margin + p.skin
+    half = 0.5 * wp.max(hi[0] - lo[0], hi[1] - lo[1]) + pad
+    c = (lo + hi) * 0.5
     cs = 2.0 * half / float(GRID)
     x0 = c[0] - half
     y0 = c[1] - half
+    z_low = lo[2] - pad
     state.grid_origin[e, o] = wp.vec3(x0, y0, cs)
     for k in range(GRID * GRID):
         state.grid_count[e, o, k] = 0
@@ -1218,7 +1231,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         hi_z = wp.max(wp.max(a[2], b[2]), d[2]) + grow
         if hi_x < x0 or lo_x > x0 + 2.0 * half or hi_y < y0 or lo_y > y0 + 2.0 * half:
             continue
-        if c[2] - half > hi_z:
+        if z_low > hi_z:
             continue
         state.cand_tri[e, o, n_cand] = t
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
