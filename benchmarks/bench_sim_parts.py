@@ -5,20 +5,23 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
 ``--reps`` times inside one kernel launch (so launch overhead is out), best of
 ``--repeat`` launches, on one env and one core:
 
-  fabric      the 8-lane SIMD fabric routine over every deformable triangle
+  fabric      the 8-lane SIMD fabric routine over every deformable triangle (its lane
+              results; the nodes gather them in their pass)
   bending     the CSR bending rows of every free node (one impulse: it runs on one
               substep in ``bending_every``)
-  nodes       tip servo with each tip's lock nodes, the per-node pass's own forces and
-              the integration arithmetic
-  contact     the candidate triangles' planes, then every surface sample of the box
-              against its grid cell's triangles and domes
+  nodes       the fused kernel's own tip servo (with each tip's lock nodes) and node
+              pass: gravity, drag, the gather of the fabric lanes, the contact
+              accumulators and the integration (``servo_tips_fused``, ``node_pass_fused``)
+  contact     the fused kernel's own contact code: the candidate triangles' frames, then
+              every surface sample of the box against its grid cell's triangles and domes
+              (``candidate_frames``, ``object_contacts_fused``)
   broadphase  one rebuild of the box's contact lists (amortised: it runs only when the
               motion bound reaches the margin; ``rebuilds_per_step`` says how often)
 
 Figures are microseconds per substep (per rebuild for broadphase), and the fused step's
 own time per 0.5 ms for comparison (``substeps`` substeps of the parts plus amortised
 rebuilds and the launch). The parts run on a copy of the state, so the scene is not
-advanced. Last line: RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
+advanced (the node pass does advance the copy; it is restored afterwards). Last line: RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
 "broadphase_us", "rebuilds_per_step", "substeps", "bending_every", "step_us"}.
 """
 
@@ -47,8 +50,8 @@ wp.set_module_options({"cpu_compiler_flags": K.CPU_COMPILER_FLAGS})
 def _fabric(model: K.Model, state: K.State, fab: K.Fabric, reps: int):
     e = wp.tid()
     for _r in range(reps):
-        K.accumulate_fabric8(e, model, state.x, state.v, state.tri8_out, state.tri8_flat,
-                             state.f, state.stiff, 0, fab)
+        for g in range(model.tri8_node.shape[0]):
+            K.fabric_group8(e, g, model, state.x, state.v, state.tri8_out, 0, fab)
 
 
 @wp.kernel
@@ -62,35 +65,12 @@ def _bending(model: K.Model, state: K.State, p: K.Params, reps: int):
 
 
 @wp.kernel
-def _nodes(model: K.Model, state: K.State, p: K.Params, reps: int):
+def _nodes(model: K.Model, state: K.State, p: K.Params, fab: K.Fabric, reps: int):
     e = wp.tid()
     for _r in range(reps):
-        for t in range(state.tips.shape[1]):
-            old = state.tips[e, t]
-            new = old + (state.targets[e, t] - old) * p.servo_alpha
-            tv = (new - old) / p.dt
-            state.tip_vel[e, t] = tv
-            for q in range(model.tip_lock_row[t], model.tip_lock_row[t + 1]):
-                n = model.tip_lock_node[q]
-                state.x[e, n] = old + model.tip_lock_offset[q]  # old: the scene stays put
-                state.v[e, n] = tv
-        v2max = float(0.0)
-        for k in range(model.free_nodes.shape[0]):
-            n = model.free_nodes[k]
-            vn = state.v[e, n]
-            fn = p.gravity * model.node_mass[n] - vn * model.node_drag[n] + state.f_extra[e, n]
-            v = vn + fn * (p.dt / (model.node_mass[n]
-                                   + p.dt * (model.node_damp[n] + state.d_extra[e, n])))
-            state.f_extra[e, n] = wp.vec3(0.0)
-            state.d_extra[e, n] = 0.0
-            state.k_extra[e, n] = 0.0
-            s2 = wp.dot(v, v)
-            if not (s2 <= p.max_speed * p.max_speed):
-                state.status[e] = state.substep[e] + 1
-            v2max = wp.max(v2max, s2)
-            # keep the result live (scratch, restored after the timing)
-            state.f[e, n] = v
-        state.speed_max[e] = wp.max(state.speed_max[e], wp.sqrt(v2max))
+        vmax = K.servo_tips_fused(e, model, state, p, fab)
+        v2 = K.node_pass_fused(e, model, state, p, fab, 0, 0)
+        state.speed_max[e] = wp.max(vmax, wp.sqrt(v2))
 
 
 @wp.kernel
@@ -100,8 +80,7 @@ def _contact(model: K.Model, state: K.State, p: K.Params, reps: int):
         for o in range(state.obj_pos.shape[1]):
             K.candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
                                state)
-            for j in range(model.obj_sample_count[o]):
-                K.sample_contacts(e, o, model.obj_sample_start[o] + j, model, state, p)
+            K.object_contacts_fused(e, o, model, state, p)
 
 
 @wp.kernel
@@ -112,11 +91,15 @@ def _broadphase(model: K.Model, state: K.State, p: K.Params, reps: int):
             K.broadphase(e, o, model, state, p)
 
 
-def _time(kernel, inputs, reps: int, repeat: int) -> float:
+def _time(kernel, inputs, reps: int, repeat: int, restore) -> float:
+    """Best per-rep time (us) of ``repeat`` launches of ``reps`` reps, each launch on the
+    frozen state (``restore()`` puts it back: the node pass advances it)."""
+    restore()
     wp.launch(kernel, dim=1, inputs=inputs + [1])
     wp.synchronize()
     best = float("inf")
     for _ in range(repeat):
+        restore()
         t0 = time.perf_counter()
         wp.launch(kernel, dim=1, inputs=inputs + [reps])
         wp.synchronize()
@@ -160,16 +143,23 @@ def main() -> None:
     m, s, p, fab = sim._model, sim._state, sim._params, sim._fabric_struct
     saved = {name: getattr(s, name).numpy().copy()
              for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max",
-                          "f_extra", "d_extra", "k_extra", "cand_plane", "cand_box")}
+                          "f_extra", "d_extra", "k_extra", "cand_plane", "cand_box", "tips",
+                          "obj_force", "obj_torque", "obj_damp", "obj_damp_ang")}
+
+    def restore():  # the parts write scratch and the node pass moves nodes: undo both
+        for name, value in saved.items():
+            getattr(s, name).assign(value)
+        wp.synchronize()
+
     parts = {
-        "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat),
-        "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat),
-        "nodes_us": _time(_nodes, [m, s, p], args.reps, args.repeat),
-        "contact_us": _time(_contact, [m, s, p], args.reps, args.repeat),
-        "broadphase_us": _time(_broadphase, [m, s, p], max(1, args.reps // 10), args.repeat),
+        "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat, restore),
+        "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat, restore),
+        "nodes_us": _time(_nodes, [m, s, p, fab], args.reps, args.repeat, restore),
+        "contact_us": _time(_contact, [m, s, p], args.reps, args.repeat, restore),
+        "broadphase_us": _time(_broadphase, [m, s, p], max(1, args.reps // 10), args.repeat,
+                               restore),
     }
-    for name, value in saved.items():  # the parts wrote scratch; leave the scene as it was
-        getattr(s, name).assign(value)
+    restore()  # leave the scene as it was
 
     sub, every = sim.substeps, sim.bending_every
     print(f"standard scene, d/{args.divisor} mesh ({sim.mesh.n_nodes} nodes, "

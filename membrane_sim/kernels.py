@@ -1339,13 +1339,144 @@ def node_inertia(n: int, e: int, model: Model, state: State, p: Params):
 # ----------------------------------------------------------------------------------
 # fused CPU kernel: one thread per environment runs every substep
 # ----------------------------------------------------------------------------------
+# Its phases are functions of their own so that benchmarks/bench_sim_parts.py times the
+# very code the kernel runs (they are inlined into it).
+@wp.func
+def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric):
+    """Step 1: every tip one servo step toward its target, its lock nodes placed rigidly
+    with it; returns the fastest tip speed (m/s)."""
+    vmax = float(0.0)
+    for t in range(state.tips.shape[1]):
+        old = row_vec3(state.tips, e, t)
+        new = old + (row_vec3(state.targets, e, t) - old) * p.servo_alpha
+        set_row_vec3(state.tips, e, t, new)
+        tv = (new - old) / p.dt
+        set_row_vec3(state.tip_vel, e, t, tv)
+        vmax = wp.max(vmax, wp.length(tv))
+        # this tip's lock nodes (contiguous in the per-tip lists)
+        for q in range(ld_i32(model.tip_lock_row, t), ld_i32(model.tip_lock_row, t + 1)):
+            n = ld_i32(model.tip_lock_node, q)
+            set_row_vec3(state.x, e, n, new + ld_vec3(model.tip_lock_offset, q))
+            set_row_vec3(state.v, e, n, tv)
+            if fab.kind != 0:  # the isotropic triangles also add to lock nodes
+                state.f_extra[e, n] = wp.vec3(0.0)
+                state.k_extra[e, n] = 0.0
+    return vmax
+
+
+@wp.func
+def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params):
+    """Step 2, contacts of object o: every surface sample against the membrane triangles
+    and dome caps of its grid cell (and the other objects' samples). The reactions go to
+    the nodes' extra-force accumulators, the totals to the object's force, torque and
+    damping. Same physics as ``sample_contacts`` (the parallel path's), inlined: no
+    struct copies per call."""
+    if state.lost[e, o] != 0:
+        return
+    n_obj = state.obj_pos.shape[1]
+    force = wp.vec3(0.0)
+    torque = wp.vec3(0.0)
+    dmat = wp.mat33(0.0)
+    dang = float(0.0)
+    start = model.obj_sample_start[o]
+    pos = state.obj_pos[e, o]
+    rot = state.obj_rot[e, o]
+    vel = state.obj_vel[e, o]
+    angvel = state.obj_angvel[e, o]
+    rad = model.obj_sample_radius[o]
+    kc = model.obj_contact_k[o]
+    cc = model.obj_contact_c[o]
+    reach = rad + p.skin
+    zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
+    has_domes = p.dome_height > 0.0
+    for j in range(start, start + model.obj_sample_count[o]):
+        r = wp.quat_rotate(rot, ld_vec3(model.samples, j))
+        pw = pos + r
+        if n_obj > 1:
+            vp0 = vel + wp.cross(angvel, r)
+            object_pair_contacts(e, o, pw, vp0, r, rad, model, state, p)
+        if pw[2] > zcut:
+            continue
+        vp = vel + wp.cross(angvel, r)
+        fj = wp.vec3(0.0)
+        tm, bc, nrm, pen = membrane_contact_search(
+            e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
+            state.grid_count, state.grid_zmax, state.grid_cand, state.cand_tri,
+            state.cand_plane, state.cand_box)
+        if tm >= 0:
+            vm = (row_vec3(state.v, e, row_i32(model.tri, tm, 0)) * bc[0]
+                  + row_vec3(state.v, e, row_i32(model.tri, tm, 1)) * bc[1]
+                  + row_vec3(state.v, e, row_i32(model.tri, tm, 2)) * bc[2])
+            fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction, p.friction_velocity)
+            apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc, model.tri, model.lock_tip,
+                                    state.f_extra, state.d_extra, state.k_extra)
+            fj = fj + fm
+            dmat = dmat + contact_damping_matrix(nrm, cc, cf)
+            dang = dang + (cc + cf) * wp.dot(r, r)
+        if has_domes:
+            cell = grid_cell(e, o, pw, state.grid_origin)
+            if cell_i32(state.near_tip_count, e, o, cell) > 0:
+                fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips,
+                                           state.tip_vel, state.near_tip, state.near_tip_count,
+                                           p)
+                fj = fj + fd
+                dmat = dmat + dd
+                dang = dang + ds * wp.dot(r, r)
+        force = force + fj
+        torque = torque + wp.cross(r, fj)
+    wp.atomic_add(state.obj_force, e, o, force)
+    wp.atomic_add(state.obj_torque, e, o, torque)
+    wp.atomic_add(state.obj_damp, e, o, dmat)
+    wp.atomic_add(state.obj_damp_ang, e, o, dang)
+
+
+@wp.func
+def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
+                    want_stiff: int, has_bending: int):
+    """Step 3, per free node, one pass: gravity, drag, the bending impulse (with
+    ``has_bending``), its share of the fabric forces and the extra (contact) forces, then
+    the integration. Returns the largest squared node speed (m^2/s^2)."""
+    simd = fab.kind == 0
+    dt = p.dt
+    bend_scale = p.bending_stiffness * float(p.bending_every)
+    max2 = p.max_speed * p.max_speed
+    v2max = float(0.0)
+    for k in range(model.free_nodes.shape[0]):
+        n = ld_i32(model.free_nodes, k)
+        vn = row_vec3(state.v, e, n)
+        mass = ld_f32(model.node_mass, n)
+        fn = p.gravity * mass - vn * ld_f32(model.node_drag, n) + row_vec3(state.f_extra, e, n)
+        kn = row_f32(state.k_extra, e, n)
+        if has_bending != 0:
+            fn = fn - bending_row(e, k, model, state.x, state.tips) * bend_scale
+        if simd:
+            ff, kf = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
+            fn = fn + ff
+            kn = kn + kf
+        inertia = mass
+        if want_stiff != 0:
+            kn = kn + model.node_kbend[n]
+            state.stiff[e, n] = kn
+            inertia = node_inertia(n, e, model, state, p)
+        v = vn + fn * (dt / (inertia + dt * (ld_f32(model.node_damp, n)
+                                             + row_f32(state.d_extra, e, n))))
+        set_row_vec3(state.f_extra, e, n, wp.vec3(0.0))
+        set_row_f32(state.d_extra, e, n, 0.0)
+        set_row_f32(state.k_extra, e, n, 0.0)
+        s2 = wp.dot(v, v)
+        if not (s2 <= max2):  # also catches NaN
+            state.status[e] = state.substep[e] + 1
+        v2max = wp.max(v2max, s2)
+        set_row_vec3(state.v, e, n, v)
+        set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
+    return v2max
+
+
 @wp.kernel
 def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substeps: int,
                    broadphase_every: int):
     e = wp.tid()
-    n_tips = state.tips.shape[1]
     n_obj = state.obj_pos.shape[1]
-    n_free = model.free_nodes.shape[0]
     n_active = model.active_tri.shape[0]
     want_stiff = int(0)
     if p.mass_scale > 0.0:
@@ -1355,22 +1486,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         if state.status[e] != 0:
             return
         # 1. servo tips and rigid lock patches
-        vmax = float(0.0)
-        for t in range(n_tips):
-            old = row_vec3(state.tips, e, t)
-            new = old + (row_vec3(state.targets, e, t) - old) * p.servo_alpha
-            set_row_vec3(state.tips, e, t, new)
-            tv = (new - old) / dt
-            set_row_vec3(state.tip_vel, e, t, tv)
-            vmax = wp.max(vmax, wp.length(tv))
-            # this tip's lock nodes (contiguous in the per-tip lists)
-            for q in range(ld_i32(model.tip_lock_row, t), ld_i32(model.tip_lock_row, t + 1)):
-                n = ld_i32(model.tip_lock_node, q)
-                set_row_vec3(state.x, e, n, new + ld_vec3(model.tip_lock_offset, q))
-                set_row_vec3(state.v, e, n, tv)
-                if fab.kind != 0:  # the isotropic triangles also add to lock nodes
-                    state.f_extra[e, n] = wp.vec3(0.0)
-                    state.k_extra[e, n] = 0.0
+        vmax = servo_tips_fused(e, model, state, p, fab)
         # contact lists, from the positions this substep's contacts see
         state.drift[e] = state.drift[e] + vmax * dt
         if n_obj > 0 and rebuild_due(e, p, state, broadphase_every):
@@ -1379,11 +1495,10 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.drift[e] = 0.0
             state.since_rebuild[e] = 0
             state.rebuilds[e] = state.rebuilds[e] + 1
-        vmax = float(0.0)
         # 2. element forces: the fabric's triangles (SIMD groups, results kept per lane;
-        # the isotropic kind adds straight into the extra-force accumulators)
-        simd = fab.kind == 0
-        if simd:
+        # the isotropic kind adds straight into the extra-force accumulators), then the
+        # contacts (into the same accumulators)
+        if fab.kind == 0:
             for g in range(model.tri8_node.shape[0]):
                 fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab)
         else:
@@ -1400,101 +1515,12 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
                              state)
         for o in range(n_obj):
-            if state.lost[e, o] == 0:
-                force = wp.vec3(0.0)
-                torque = wp.vec3(0.0)
-                dmat = wp.mat33(0.0)
-                dang = float(0.0)
-                start = model.obj_sample_start[o]
-                pos = state.obj_pos[e, o]
-                rot = state.obj_rot[e, o]
-                vel = state.obj_vel[e, o]
-                angvel = state.obj_angvel[e, o]
-                rad = model.obj_sample_radius[o]
-                kc = model.obj_contact_k[o]
-                cc = model.obj_contact_c[o]
-                reach = rad + p.skin
-                zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
-                has_domes = p.dome_height > 0.0
-                for j in range(start, start + model.obj_sample_count[o]):
-                    # Same physics as sample_contacts, inlined (no struct copies per call).
-                    r = wp.quat_rotate(rot, ld_vec3(model.samples, j))
-                    pw = pos + r
-                    if n_obj > 1:
-                        vp0 = vel + wp.cross(angvel, r)
-                        object_pair_contacts(e, o, pw, vp0, r, rad, model, state, p)
-                    if pw[2] > zcut:
-                        continue
-                    vp = vel + wp.cross(angvel, r)
-                    fj = wp.vec3(0.0)
-                    tm, bc, nrm, pen = membrane_contact_search(
-                        e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
-                        state.grid_count, state.grid_zmax, state.grid_cand, state.cand_tri,
-                        state.cand_plane, state.cand_box)
-                    if tm >= 0:
-                        i0 = model.tri[tm, 0]
-                        i1 = model.tri[tm, 1]
-                        i2 = model.tri[tm, 2]
-                        vm = (state.v[e, i0] * bc[0] + state.v[e, i1] * bc[1]
-                              + state.v[e, i2] * bc[2])
-                        fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction,
-                                               p.friction_velocity)
-                        apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc, model.tri,
-                                                model.lock_tip, state.f_extra, state.d_extra,
-                                                state.k_extra)
-                        fj = fj + fm
-                        dmat = dmat + contact_damping_matrix(nrm, cc, cf)
-                        dang = dang + (cc + cf) * wp.dot(r, r)
-                    if has_domes:
-                        cell = grid_cell(e, o, pw, state.grid_origin)
-                        if state.near_tip_count[e, o, cell] > 0:
-                            fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips,
-                                                       state.tip_vel, state.near_tip,
-                                                       state.near_tip_count, p)
-                            fj = fj + fd
-                            dmat = dmat + dd
-                            dang = dang + ds * wp.dot(r, r)
-                    force = force + fj
-                    torque = torque + wp.cross(r, fj)
-                wp.atomic_add(state.obj_force, e, o, force)
-                wp.atomic_add(state.obj_torque, e, o, torque)
-                wp.atomic_add(state.obj_damp, e, o, dmat)
-                wp.atomic_add(state.obj_damp_ang, e, o, dang)
-        # 3. per free node, one pass: gravity, drag, the bending impulse, its share of the
-        # fabric forces and the extra (contact) forces, then the integration
-        has_bending = p.bending_stiffness > 0.0 and state.substep[e] % p.bending_every == 0
-        bend_scale = p.bending_stiffness * float(p.bending_every)
-        max2 = p.max_speed * p.max_speed
-        v2max = float(0.0)
-        for k in range(n_free):
-            n = ld_i32(model.free_nodes, k)
-            vn = row_vec3(state.v, e, n)
-            mass = ld_f32(model.node_mass, n)
-            fn = p.gravity * mass - vn * ld_f32(model.node_drag, n) + row_vec3(state.f_extra, e, n)
-            kn = row_f32(state.k_extra, e, n)
-            if has_bending:
-                fn = fn - bending_row(e, k, model, state.x, state.tips) * bend_scale
-            if simd:
-                ff, kf = gather_fabric8(e, k, model, state.tri8_flat, want_stiff)
-                fn = fn + ff
-                kn = kn + kf
-            inertia = mass
-            if want_stiff != 0:
-                kn = kn + model.node_kbend[n]
-                state.stiff[e, n] = kn
-                inertia = node_inertia(n, e, model, state, p)
-            v = vn + fn * (dt / (inertia + dt * (ld_f32(model.node_damp, n)
-                                                 + row_f32(state.d_extra, e, n))))
-            set_row_vec3(state.f_extra, e, n, wp.vec3(0.0))
-            set_row_f32(state.d_extra, e, n, 0.0)
-            set_row_f32(state.k_extra, e, n, 0.0)
-            s2 = wp.dot(v, v)
-            if not (s2 <= max2):  # also catches NaN
-                state.status[e] = state.substep[e] + 1
-            v2max = wp.max(v2max, s2)
-            set_row_vec3(state.v, e, n, v)
-            set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
-        vmax = wp.sqrt(v2max)
+            object_contacts_fused(e, o, model, state, p)
+        # 3. per free node: sum the forces and integrate
+        has_bending = int(0)
+        if p.bending_stiffness > 0.0 and state.substep[e] % p.bending_every == 0:
+            has_bending = 1
+        vmax = wp.sqrt(node_pass_fused(e, model, state, p, fab, want_stiff, has_bending))
         omax = float(0.0)
         for o in range(n_obj):
             omax = wp.max(omax, integrate_object(e, o, model, state, p))
