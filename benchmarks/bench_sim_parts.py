@@ -20,8 +20,9 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
 
 Figures are microseconds per substep (per rebuild for broadphase), and the fused step's
 own time per 0.5 ms for comparison (``substeps`` substeps of the parts plus amortised
-rebuilds and the launch). The parts run on a copy of the state, so the scene is not
-advanced (the node pass does advance the copy; it is restored afterwards). Last line: RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
+rebuilds and the launch). The parts run on a copy of the state, restored before each
+launch (the node pass advances it), so the scene is not advanced. Last line:
+RESULT {"fabric_us", "bending_us", "nodes_us", "contact_us",
 "broadphase_us", "rebuilds_per_step", "substeps", "bending_every", "step_us"}.
 """
 
