@@ -48,11 +48,12 @@ wp.set_module_options({"cpu_compiler_flags": K.CPU_COMPILER_FLAGS})
 
 
 @wp.kernel
-def _fabric(model: K.Model, state: K.State, fab: K.Fabric, reps: int):
+def _fabric(model: K.Model, state: K.State, fab: K.Fabric, p: K.Params, reps: int):
     e = wp.tid()
-    for _r in range(reps):
+    for _r in range(reps):  # as on every substep but a launch's first: rates from the edges
         for g in range(model.tri8_node.shape[0]):
-            K.fabric_group8(e, g, model, state.x, state.v, state.tri8_out, 0, fab)
+            K.fabric_group8(e, g, model, state.x, state.v, state.tri8_out, 0, fab,
+                            state.tri8_edge, 1, 1.0 / p.dt)
 
 
 @wp.kernel
@@ -145,6 +146,7 @@ def main() -> None:
     saved = {name: getattr(s, name).numpy().copy()
              for name in ("x", "v", "f", "damp", "stiff", "tip_vel", "status", "speed_max",
                           "f_extra", "d_extra", "k_extra", "cand_plane", "cand_box", "tips",
+                          "tri8_edge",
                           "obj_force", "obj_torque", "obj_damp", "obj_damp_ang")}
 
     def restore():  # the parts write scratch and the node pass moves nodes: undo both
@@ -153,7 +155,7 @@ def main() -> None:
         wp.synchronize()
 
     parts = {
-        "fabric_us": _time(_fabric, [m, s, fab], args.reps, args.repeat, restore),
+        "fabric_us": _time(_fabric, [m, s, fab, p], args.reps, args.repeat, restore),
         "bending_us": _time(_bending, [m, s, p], args.reps, args.repeat, restore),
         "nodes_us": _time(_nodes, [m, s, p, fab], args.reps, args.repeat, restore),
         "contact_us": _time(_contact, [m, s, p], args.reps, args.repeat, restore),

@@ -202,6 +202,8 @@ class State:
     tri8_out: wp.array3d(dtype=vec8f)   # (E, n_groups, 12) scratch lane results (fused path):
                                         # forces on nodes 0-2 (x, y, z each), stiffness rows
     tri8_flat: wp.array2d(dtype=float)  # (E, n_groups * 12 * LANES) the same memory as floats
+    tri8_edge: wp.array3d(dtype=vec8f)  # (E, n_groups, 6) the groups' edge vectors x1 - x0,
+                                        # x2 - x0 (m) at the last fabric evaluation
     tips: wp.array2d(dtype=wp.vec3)     # (E, n_tips) m
     tip_vel: wp.array2d(dtype=wp.vec3)  # m/s
     targets: wp.array2d(dtype=wp.vec3)  # m
@@ -629,7 +631,7 @@ def lanes_positive(a: vec8f):
 @wp.func
 def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
                   v: wp.array2d(dtype=wp.vec3), out: wp.array3d(dtype=vec8f), want_stiff: int,
-                  fab: Fabric):
+                  fab: Fabric, edges: wp.array3d(dtype=vec8f), from_edges: int, inv_dt: float):
     """Orthotropic fabric forces of the LANES active triangles of group g: the equations
     of ``fabric_triangle_forces`` (kind 0) evaluated lane-wise on vec8 values so the
     compiler emits SIMD arithmetic (Warp's CPU kernels are otherwise scalar); the branches
@@ -639,7 +641,16 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     ``want_stiff``, the three stiffness row bounds), not straight to the nodes: whole
     vec8 stores are what LLVM's SLP vectoriser starts from, so storing them is what makes
     the arithmetic above SIMD (2x faster than scattering lane by lane from registers);
-    ``gather_fabric8`` then sums them per free node."""
+    ``gather_fabric8`` then sums them per free node.
+
+    Strain rates need the edges' rates of change. With ``from_edges`` = 0 they come from
+    the nodes' velocities ``v``; with ``from_edges`` = 1 from the edge vectors this routine
+    stored in ``edges[e, g]`` at the previous substep: ``(edge - edge_prev) / dt``. Both
+    are the same numbers up to rounding, because the integrator moves every node by
+    exactly ``dt v`` (free nodes: ``x += dt v``; lock nodes: ``tip + offset`` with
+    ``v = tip step / dt``), and the second needs no per-lane velocity loads: half the
+    gathers of this routine. The fused kernel uses it after the first substep of each
+    launch (the first one stores the edges)."""
     nn = row_vec8i(model.tri8_node, g, 0)
     n1 = row_vec8i(model.tri8_node, g, 1)
     n2 = row_vec8i(model.tri8_node, g, 2)
@@ -655,25 +666,49 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     w2x = vec8f()
     w2y = vec8f()
     w2z = vec8f()
-    for j in range(LANES):
-        p0 = row_vec3(x, e, nn[j])
-        d1 = row_vec3(x, e, n1[j]) - p0
-        d2 = row_vec3(x, e, n2[j]) - p0
-        q0 = row_vec3(v, e, nn[j])
-        u1 = row_vec3(v, e, n1[j]) - q0
-        u2 = row_vec3(v, e, n2[j]) - q0
-        e1x[j] = d1[0]
-        e1y[j] = d1[1]
-        e1z[j] = d1[2]
-        e2x[j] = d2[0]
-        e2y[j] = d2[1]
-        e2z[j] = d2[2]
-        w1x[j] = u1[0]
-        w1y[j] = u1[1]
-        w1z[j] = u1[2]
-        w2x[j] = u2[0]
-        w2y[j] = u2[1]
-        w2z[j] = u2[2]
+    if from_edges != 0:
+        for j in range(LANES):
+            p0 = row_vec3(x, e, nn[j])
+            d1 = row_vec3(x, e, n1[j]) - p0
+            d2 = row_vec3(x, e, n2[j]) - p0
+            e1x[j] = d1[0]
+            e1y[j] = d1[1]
+            e1z[j] = d1[2]
+            e2x[j] = d2[0]
+            e2y[j] = d2[1]
+            e2z[j] = d2[2]
+        w1x = (e1x - edges[e, g, 0]) * inv_dt
+        w1y = (e1y - edges[e, g, 1]) * inv_dt
+        w1z = (e1z - edges[e, g, 2]) * inv_dt
+        w2x = (e2x - edges[e, g, 3]) * inv_dt
+        w2y = (e2y - edges[e, g, 4]) * inv_dt
+        w2z = (e2z - edges[e, g, 5]) * inv_dt
+    else:
+        for j in range(LANES):
+            p0 = row_vec3(x, e, nn[j])
+            d1 = row_vec3(x, e, n1[j]) - p0
+            d2 = row_vec3(x, e, n2[j]) - p0
+            q0 = row_vec3(v, e, nn[j])
+            u1 = row_vec3(v, e, n1[j]) - q0
+            u2 = row_vec3(v, e, n2[j]) - q0
+            e1x[j] = d1[0]
+            e1y[j] = d1[1]
+            e1z[j] = d1[2]
+            e2x[j] = d2[0]
+            e2y[j] = d2[1]
+            e2z[j] = d2[2]
+            w1x[j] = u1[0]
+            w1y[j] = u1[1]
+            w1z[j] = u1[2]
+            w2x[j] = u2[0]
+            w2y[j] = u2[1]
+            w2z[j] = u2[2]
+    edges[e, g, 0] = e1x
+    edges[e, g, 1] = e1y
+    edges[e, g, 2] = e1z
+    edges[e, g, 3] = e2x
+    edges[e, g, 4] = e2y
+    edges[e, g, 5] = e2z
     a0 = row_vec8f(model.tri8_coef, g, 0)
     a1 = row_vec8f(model.tri8_coef, g, 1)
     b0 = row_vec8f(model.tri8_coef, g, 2)
@@ -822,13 +857,14 @@ def gather_fabric8(e: int, k: int, model: Model, flat: wp.array2d(dtype=float),
 def accumulate_fabric8(e: int, model: Model, x: wp.array2d(dtype=wp.vec3),
                        v: wp.array2d(dtype=wp.vec3), out: wp.array3d(dtype=vec8f),
                        flat: wp.array2d(dtype=float), f: wp.array2d(dtype=wp.vec3),
-                       stiff: wp.array2d(dtype=float), want_stiff: int, fab: Fabric):
+                       stiff: wp.array2d(dtype=float), want_stiff: int, fab: Fabric,
+                       edges: wp.array3d(dtype=vec8f)):
     """Orthotropic fabric forces (and, with ``want_stiff``, stiffness row bounds) of every
     active triangle of env e added to the free nodes' ``f`` (``stiff``): every group
     computed, then gathered per free node (the fused kernel does the gather inside its
     per-node force pass instead)."""
     for g in range(model.tri8_node.shape[0]):
-        fabric_group8(e, g, model, x, v, out, want_stiff, fab)
+        fabric_group8(e, g, model, x, v, out, want_stiff, fab, edges, 0, 0.0)
     for k in range(model.free_nodes.shape[0]):
         n = model.free_nodes[k]
         fk, kk = gather_fabric8(e, k, model, flat, want_stiff)
@@ -1482,9 +1518,13 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     if p.mass_scale > 0.0:
         want_stiff = 1
     dt = p.dt
-    for _s in range(n_substeps):
+    inv_dt = 1.0 / dt
+    for s in range(n_substeps):
         if state.status[e] != 0:
             return
+        from_edges = int(0)
+        if s > 0:
+            from_edges = 1
         # 1. servo tips and rigid lock patches
         vmax = servo_tips_fused(e, model, state, p, fab)
         # contact lists, from the positions this substep's contacts see
@@ -1500,7 +1540,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # contacts (into the same accumulators)
         if fab.kind == 0:
             for g in range(model.tri8_node.shape[0]):
-                fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab)
+                fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
+                              state.tri8_edge, from_edges, inv_dt)
         else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,

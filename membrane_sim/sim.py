@@ -393,6 +393,7 @@ class MembraneArraySim(Array):
         s.tri8_flat = (wp.array(ptr=s.tri8_out.ptr, dtype=float,
                                 shape=(E, groups * K.TRI8_SLOTS * K.LANES), device=dev)
                        if groups else wp.zeros((E, 0), dtype=float, device=dev))
+        s.tri8_edge = wp.zeros((E, groups, 6), dtype=K.vec8f, device=dev)
         s.tips = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.tip_vel = wp.zeros((E, T), dtype=wp.vec3, device=dev)
         s.targets = wp.zeros((E, T), dtype=wp.vec3, device=dev)

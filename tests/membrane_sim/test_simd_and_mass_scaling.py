@@ -25,9 +25,10 @@ def _scalar_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(d
 @wp.kernel
 def _simd_forces(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
                  f: wp.array2d(dtype=wp.vec3), stiff: wp.array2d(dtype=float), fab: K.Fabric,
-                 out: wp.array3d(dtype=K.vec8f), flat: wp.array2d(dtype=float)):
+                 out: wp.array3d(dtype=K.vec8f), flat: wp.array2d(dtype=float),
+                 edges: wp.array3d(dtype=K.vec8f)):
     e = wp.tid()
-    K.accumulate_fabric8(e, model, x, v, out, flat, f, stiff, 1, fab)
+    K.accumulate_fabric8(e, model, x, v, out, flat, f, stiff, 1, fab, edges)
 
 
 def _deformed(sim, rng):
@@ -55,7 +56,8 @@ def test_simd_fabric_routine_equals_the_scalar_one(geometry):
         va = wp.array(v, dtype=wp.vec3)
         f = wp.zeros((1, sim.mesh.n_nodes), dtype=wp.vec3)
         stiff = wp.zeros((1, sim.mesh.n_nodes), dtype=float)
-        extra = [sim._state.tri8_out, sim._state.tri8_flat] if name == "simd" else []
+        extra = ([sim._state.tri8_out, sim._state.tri8_flat, sim._state.tri8_edge]
+                 if name == "simd" else [])
         wp.launch(kern, dim=1, inputs=[sim._model, xa, va, f, stiff, sim._fabric_struct] + extra)
         out[name] = (f.numpy()[0], stiff.numpy()[0])
     # the SIMD path gathers per free node (lock nodes' forces are never read)
@@ -118,3 +120,45 @@ def test_mass_scaling_keeps_the_static_equilibrium(geometry):
             assert sim.state().node_inertia_scale[0].max() > 1.0
     dev = np.linalg.norm(nodes[0] - nodes[1], axis=1)
     assert np.percentile(dev, 99) < 1e-4, f"{np.percentile(dev, 99) * 1e3:.3f} mm"
+
+
+@wp.kernel
+def _groups(model: K.Model, x: wp.array2d(dtype=wp.vec3), v: wp.array2d(dtype=wp.vec3),
+            fab: K.Fabric, out: wp.array3d(dtype=K.vec8f), edges: wp.array3d(dtype=K.vec8f),
+            from_edges: int, inv_dt: float):
+    e = wp.tid()
+    for g in range(model.tri8_node.shape[0]):
+        K.fabric_group8(e, g, model, x, v, out, 0, fab, edges, from_edges, inv_dt)
+
+
+def test_strain_rates_from_stored_edges_equal_the_velocity_ones(geometry):
+    """The fused kernel's substeps after the first take the fabric's strain rates from the
+    edge vectors stored at the previous substep; the integrator moves every node by dt v,
+    so that must give the velocity-based forces, to rounding."""
+    rng = np.random.default_rng(5)
+    sim = MembraneArraySim(geometry)
+    x, v = _deformed(sim, rng)
+    dt = 2.5e-4
+    model, fab = sim._model, sim._fabric_struct
+    groups = model.tri8_node.shape[0]
+    results = {}
+    for name in ("velocities", "edges"):
+        out = wp.zeros((1, groups, K.TRI8_SLOTS), dtype=K.vec8f)
+        edges = wp.zeros((1, groups, 6), dtype=K.vec8f)
+        va = wp.array(v, dtype=wp.vec3)
+        if name == "edges":  # the previous substep at x - dt v stores its edges
+            wp.launch(_groups, dim=1, inputs=[model, wp.array(x - dt * v, dtype=wp.vec3), va,
+                                              fab, out, edges, 0, 1.0 / dt])
+        wp.launch(_groups, dim=1, inputs=[model, wp.array(x, dtype=wp.vec3), va, fab, out,
+                                          edges, int(name == "edges"), 1.0 / dt])
+        results[name] = out.numpy()[0, :, :9]
+    ref, got = results["velocities"], results["edges"]
+    # the damping's share of the forces: the same state without velocities
+    out = wp.zeros((1, groups, K.TRI8_SLOTS), dtype=K.vec8f)
+    wp.launch(_groups, dim=1, inputs=[model, wp.array(x, dtype=wp.vec3),
+                                      wp.zeros((1, x.shape[1]), dtype=wp.vec3), fab, out,
+                                      wp.zeros((1, groups, 6), dtype=K.vec8f), 0, 1.0 / dt])
+    damping = np.abs(out.numpy()[0, :, :9] - ref).max()
+    assert damping > 1e-2  # N: 0.027 here (v ~ 0.2 m/s)
+    # float32 edges of ~2 cm differ by ~1e-8 m over dt: measured 1.5e-5 N (0.06 % of it)
+    np.testing.assert_allclose(got, ref, atol=1e-2 * damping)
