@@ -113,7 +113,8 @@ class SpanProjection:
         quad_b = 2.0 * np.sum(a * delta, axis=-1)
         quad_c = np.sum(a * a, axis=-1) - limit_sq  # < 0
         root = np.sqrt(quad_b * quad_b - 4.0 * quad_a * quad_c)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # the branch np.where does not pick may divide by ~0 (inf/overflow): discarded below
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             stable_pos = -2.0 * quad_c / (quad_b + root)  # for B >= 0 (no cancellation)
             stable_neg = (root - quad_b) / (2.0 * quad_a)  # for B < 0
         edge_rho = np.where(quad_b >= 0.0, stable_pos, stable_neg)
