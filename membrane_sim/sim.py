@@ -429,6 +429,14 @@ class MembraneArraySim(Array):
         s.since_rebuild = wp.zeros(E, dtype=wp.int32, device=dev)
         s.rebuilds = wp.zeros(E, dtype=wp.int32, device=dev)
         self._state = s
+        _check_contiguous(K, m, s)
+        # CPU arrays' .numpy() shares their memory: step() writes targets and reads the
+        # status through these views instead of a copy per call. The fused launch is
+        # recorded on the first step() (the structs never change after construction).
+        self._host_views = (None if self.device.is_cuda else
+                            {name: getattr(s, name).numpy()
+                             for name in ("targets", "status", "grid_overflow")})
+        self._fused_cmd = None
         self._time = np.zeros(E)
         self._steps = np.zeros(E, dtype=np.int64)
         self._targets_np = np.zeros((E, T, 3))
@@ -603,16 +611,25 @@ class MembraneArraySim(Array):
             raise ValueError("tip_targets must be finite (m)")
         n_steps = self._n_steps(duration)
         self._targets_np = targets.copy()
-        self._state.targets.assign(targets.astype(np.float32))
+        if self._host_views is not None:  # CPU: write the Warp array's memory in place
+            np.copyto(self._host_views["targets"], targets, casting="same_kind")
+        else:
+            self._state.targets.assign(targets.astype(np.float32))
         if n_steps == 0:
             return
         wp, K = self._wp, self._K
         if self.fused:
-            wp.launch(K.simulate_fused, dim=self.n_envs,
-                      inputs=[self._model, self._state, self._params, self._fabric_struct,
-                              n_steps * self.substeps,
-                              self.config.broadphase_every * self.substeps],
-                      device=self.device)
+            # A recorded launch: Warp packs the (large) Model/State structs once, not on
+            # every call (~12 -> ~5 us per step() from Python).
+            if self._fused_cmd is None:
+                self._fused_cmd = wp.launch(
+                    K.simulate_fused, dim=self.n_envs,
+                    inputs=[self._model, self._state, self._params, self._fabric_struct,
+                            n_steps * self.substeps,
+                            self.config.broadphase_every * self.substeps],
+                    device=self.device, record_cmd=True)
+            self._fused_cmd.set_param_by_name("n_substeps", n_steps * self.substeps)
+            self._fused_cmd.launch()
         else:
             for _ in range(n_steps):
                 self._launch_physics_step()
@@ -669,14 +686,17 @@ class MembraneArraySim(Array):
             self._launch_substeps()
 
     def _check(self, n_steps: int) -> None:
+        views = self._host_views
         if self.n_objects and not getattr(self, "_warned_overflow", False):
-            if self._state.grid_overflow.numpy().any():
+            overflow = (views["grid_overflow"] if views is not None
+                        else self._state.grid_overflow.numpy())
+            if overflow.any():
                 import warnings
 
                 warnings.warn("contact grid cell overflow: some triangles were skipped for "
                               "contact; raise kernels.GRID_SLOTS", RuntimeWarning, stacklevel=3)
                 self._warned_overflow = True
-        status = self._state.status.numpy()
+        status = views["status"] if views is not None else self._state.status.numpy()
         bad = np.flatnonzero(status)
         if len(bad):
             e = int(bad[0])
@@ -775,6 +795,22 @@ class MembraneArraySim(Array):
         tips = self.read_tips()
         self._targets_np = tips
         self._state.targets.assign(tips.astype(np.float32))
+
+
+def _check_contiguous(K, model, state) -> None:
+    """The kernels' raw accessors (``kernels.ld_*``, ``row_*``, ``cell_*``) assume every
+    array's last dimension is contiguous; ``wp.zeros``/``wp.array`` allocate them so, and
+    this keeps it that way should an array ever become a strided view."""
+    import warp as wp
+
+    for struct, inst in ((K.Model, model), (K.State, state)):
+        for name in struct.vars:
+            a = getattr(inst, name)
+            if a is None or a.size == 0 or a.shape[-1] == 1:
+                continue
+            if a.strides[-1] != wp.types.type_size_in_bytes(a.dtype):
+                raise RuntimeError(f"{struct.key}.{name} must be contiguous in its last "
+                                   "dimension (the fused kernel reads it raw)")
 
 
 def _triangle_groups(tri: np.ndarray, ca: np.ndarray, cb: np.ndarray, area: np.ndarray,
