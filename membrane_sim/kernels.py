@@ -216,7 +216,7 @@ class State:
     obj_damp: wp.array2d(dtype=wp.mat33)
     obj_damp_ang: wp.array2d(dtype=float)
     lost: wp.array2d(dtype=wp.int32)
-    grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), cell size (m)
+    grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), 1 / cell size (1/m)
     grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: overflow
     grid_zmax: wp.array3d(dtype=float)      # (E, n_obj, GRID*GRID) m
     grid_cand: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*GRID_SLOTS) candidate
@@ -983,9 +983,9 @@ def contact_damping_matrix(normal: wp.vec3, c_norm: float, c_fric: float):
 
 
 @wp.func
-def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max: float,
-                            x: wp.array2d(dtype=wp.vec3), tri: wp.array2d(dtype=wp.int32),
-                            grid_origin: wp.array2d(dtype=wp.vec3),
+def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float,
+                            depth_max: float, x: wp.array2d(dtype=wp.vec3),
+                            tri: wp.array2d(dtype=wp.int32),
                             grid_count: wp.array3d(dtype=wp.int32),
                             grid_zmax: wp.array3d(dtype=float),
                             grid_cand: wp.array3d(dtype=wp.int32),
@@ -993,7 +993,7 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
                             cand_plane: wp.array3d(dtype=wp.vec4),
                             cand_box: wp.array3d(dtype=wp.vec4)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
-    binned in its grid cell: (triangle or -1, barycentric weights, normal, penetration m).
+    binned in its grid cell (``grid_cell``): (triangle or -1, barycentric weights, normal, penetration m).
     ``cand_plane``/``cand_box`` hold each candidate's plane and reach-grown xy box at the
     current positions (``candidate_frame``, computed once per substep, not once per
     sample)."""
@@ -1001,10 +1001,6 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, reach: float, depth_max
     best_t = int(-1)
     best_b = wp.vec3(0.0)
     best_n = wp.vec3(0.0, 0.0, 1.0)
-    g = grid_origin[e, o]
-    ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
-    iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
-    cell = iy * GRID + ix
     if pw[2] > cell_f32(grid_zmax, e, o, cell):  # the cell's top includes reach + margin
         return best_t, best_b, best_n, best_pen
     count = cell_i32(grid_count, e, o, cell)
@@ -1075,7 +1071,7 @@ def candidate_frame(e: int, o: int, k: int, reach: float, tri: wp.array2d(dtype=
     ln = wp.length(nrm)
     plane = wp.vec4(0.0, 0.0, 0.0, -1.0e30)
     if ln >= 1.0e-14:
-        nrm = nrm / ln
+        nrm = nrm * (1.0 / ln)
         plane = wp.vec4(nrm[0], nrm[1], nrm[2], wp.dot(nrm, a))
     set_cell_vec4(state.cand_plane, e, o, k, plane)
     set_cell_vec4(state.cand_box, e, o, k, wp.vec4(
@@ -1129,8 +1125,16 @@ def dome_contacts(e: int, o: int, cell: int, pw: wp.vec3, vp: wp.vec3, rad: floa
 def grid_cell(e: int, o: int, pw: wp.vec3, grid_origin: wp.array2d(dtype=wp.vec3)):
     """Index of the contact-grid cell of object o holding the point pw."""
     g = grid_origin[e, o]
-    ix = wp.clamp(int(wp.floor((pw[0] - g[0]) / g[2])), 0, GRID - 1)
-    iy = wp.clamp(int(wp.floor((pw[1] - g[1]) / g[2])), 0, GRID - 1)
+    return grid_index(pw[0], pw[1], g[0], g[1], g[2])
+
+
+@wp.func
+def grid_index(px: float, py: float, x0: float, y0: float, inv_cs: float):
+    """Cell of the point (px, py) in the grid with corner (x0, y0) and cells 1/inv_cs
+    wide, clamped to the grid; the broadphase bins with the same arithmetic, so a point
+    inside a binned box always lands in one of the box's cells."""
+    ix = wp.clamp(int(wp.floor((px - x0) * inv_cs)), 0, GRID - 1)
+    iy = wp.clamp(int(wp.floor((py - y0) * inv_cs)), 0, GRID - 1)
     return iy * GRID + ix
 
 
@@ -1147,12 +1151,12 @@ def object_pair_contacts(e: int, o: int, pw: wp.vec3, vp: wp.vec3, r: wp.vec3, r
         rad2 = model.obj_sample_radius[o2]
         if wp.length(pw - pos2) > model.obj_bound_radius[o2] + rad:
             continue
-        rot2 = state.obj_rot[e, o2]
+        rot2 = wp.quat_to_matrix(state.obj_rot[e, o2])  # samples as in the object's own loop
         k2 = wp.min(kc, model.obj_contact_k[o2])
         c2 = wp.min(cc, model.obj_contact_c[o2])
         start = model.obj_sample_start[o2]
         for j2 in range(start, start + model.obj_sample_count[o2]):
-            r2 = wp.quat_rotate(rot2, model.samples[j2])
+            r2 = rot2 * model.samples[j2]
             diff = pw - (pos2 + r2)
             dist = wp.length(diff)
             if dist < rad + rad2 and dist > 1.0e-9:
@@ -1178,7 +1182,7 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     """All contacts of sample j (global index) of object o; returns its (force N,
     torque N m, damping matrix N s/m, angular damping N m s) on the object."""
     pos = state.obj_pos[e, o]
-    r = wp.quat_rotate(state.obj_rot[e, o], model.samples[j])
+    r = wp.quat_to_matrix(state.obj_rot[e, o]) * model.samples[j]  # as the fused path
     pw = pos + r
     vp = state.obj_vel[e, o] + wp.cross(state.obj_angvel[e, o], r)
     rad = model.obj_sample_radius[o]
@@ -1188,12 +1192,12 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
     force = wp.vec3(0.0)
     dmat = wp.mat33(0.0)
     dsum = float(0.0)
+    cell = grid_cell(e, o, pw, state.grid_origin)
     if pw[2] <= state.near_zmax[e, o]:
-        t, bc, nrm, pen = membrane_contact_search(e, o, pw, reach, p.depth_max, state.x,
-                                                  model.tri, state.grid_origin, state.grid_count,
-                                                  state.grid_zmax, state.grid_cand,
-                                                  state.cand_tri, state.cand_plane,
-                                                  state.cand_box)
+        t, bc, nrm, pen = membrane_contact_search(e, o, pw, cell, reach, p.depth_max, state.x,
+                                                  model.tri, state.grid_count, state.grid_zmax,
+                                                  state.grid_cand, state.cand_tri,
+                                                  state.cand_plane, state.cand_box)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -1205,7 +1209,6 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
             force = force + fm
             dmat = dmat + contact_damping_matrix(nrm, cc, cf)
             dsum = dsum + cc + cf
-    cell = grid_cell(e, o, pw, state.grid_origin)
     if p.dome_height > 0.0 and state.near_tip_count[e, o, cell] > 0:
         fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips, state.tip_vel,
                                    state.near_tip, state.near_tip_count, p)
@@ -1228,12 +1231,12 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     # The grid covers where the object's sample centres can be until the next rebuild:
     # their current box grown by the margin (the motion bound) and the skin, squared up.
     pos = state.obj_pos[e, o]
-    rot = state.obj_rot[e, o]
+    rot = wp.quat_to_matrix(state.obj_rot[e, o])
     lo = wp.vec3(1.0e30)
     hi = wp.vec3(-1.0e30)
     start = model.obj_sample_start[o]
     for j in range(start, start + model.obj_sample_count[o]):
-        pw = pos + wp.quat_rotate(rot, ld_vec3(model.samples, j))
+        pw = pos + rot * ld_vec3(model.samples, j)
         lo = wp.min(lo, pw)
         hi = wp.max(hi, pw)
     pad = p.broadphase_margin + p.skin
@@ -1243,7 +1246,8 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     x0 = c[0] - half
     y0 = c[1] - half
     z_low = lo[2] - pad
-    state.grid_origin[e, o] = wp.vec3(x0, y0, cs)
+    inv_cs = 1.0 / cs
+    state.grid_origin[e, o] = wp.vec3(x0, y0, inv_cs)
     for k in range(GRID * GRID):
         state.grid_count[e, o, k] = 0
         state.grid_zmax[e, o, k] = -1.0e9
@@ -1270,10 +1274,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         if z_low > hi_z:
             continue
         state.cand_tri[e, o, n_cand] = t
-        ix0 = wp.clamp(int(wp.floor((lo_x - x0) / cs)), 0, GRID - 1)
-        ix1 = wp.clamp(int(wp.floor((hi_x - x0) / cs)), 0, GRID - 1)
-        iy0 = wp.clamp(int(wp.floor((lo_y - y0) / cs)), 0, GRID - 1)
-        iy1 = wp.clamp(int(wp.floor((hi_y - y0) / cs)), 0, GRID - 1)
+        ix0 = wp.clamp(int(wp.floor((lo_x - x0) * inv_cs)), 0, GRID - 1)
+        ix1 = wp.clamp(int(wp.floor((hi_x - x0) * inv_cs)), 0, GRID - 1)
+        iy0 = wp.clamp(int(wp.floor((lo_y - y0) * inv_cs)), 0, GRID - 1)
+        iy1 = wp.clamp(int(wp.floor((hi_y - y0) * inv_cs)), 0, GRID - 1)
         zmax_all = wp.max(zmax_all, hi_z)
         for iy in range(iy0, iy1 + 1):
             for ix in range(ix0, ix1 + 1):
@@ -1297,10 +1301,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
                 continue
             zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
-            ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) / cs)), 0, GRID - 1)
-            ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) / cs)), 0, GRID - 1)
-            iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) / cs)), 0, GRID - 1)
-            iy1 = wp.clamp(int(wp.floor((tip[1] + reach_d - y0) / cs)), 0, GRID - 1)
+            ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) * inv_cs)), 0, GRID - 1)
+            ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) * inv_cs)), 0, GRID - 1)
+            iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) * inv_cs)), 0, GRID - 1)
+            iy1 = wp.clamp(int(wp.floor((tip[1] + reach_d - y0) * inv_cs)), 0, GRID - 1)
             for iy in range(iy0, iy1 + 1):
                 for ix in range(ix0, ix1 + 1):
                     cell = iy * GRID + ix
@@ -1416,7 +1420,7 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params)
     dang = float(0.0)
     start = model.obj_sample_start[o]
     pos = state.obj_pos[e, o]
-    rot = state.obj_rot[e, o]
+    rot = wp.quat_to_matrix(state.obj_rot[e, o])  # once per object, not a quat per sample
     vel = state.obj_vel[e, o]
     angvel = state.obj_angvel[e, o]
     rad = model.obj_sample_radius[o]
@@ -1426,19 +1430,19 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params)
     zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
     has_domes = p.dome_height > 0.0
     for j in range(start, start + model.obj_sample_count[o]):
-        r = wp.quat_rotate(rot, ld_vec3(model.samples, j))
+        r = rot * ld_vec3(model.samples, j)
         pw = pos + r
+        vp = vel + wp.cross(angvel, r)
         if n_obj > 1:
-            vp0 = vel + wp.cross(angvel, r)
-            object_pair_contacts(e, o, pw, vp0, r, rad, model, state, p)
+            object_pair_contacts(e, o, pw, vp, r, rad, model, state, p)
         if pw[2] > zcut:
             continue
-        vp = vel + wp.cross(angvel, r)
         fj = wp.vec3(0.0)
+        g = state.grid_origin[e, o]
+        cell = grid_index(pw[0], pw[1], g[0], g[1], g[2])
         tm, bc, nrm, pen = membrane_contact_search(
-            e, o, pw, reach, p.depth_max, state.x, model.tri, state.grid_origin,
-            state.grid_count, state.grid_zmax, state.grid_cand, state.cand_tri,
-            state.cand_plane, state.cand_box)
+            e, o, pw, cell, reach, p.depth_max, state.x, model.tri, state.grid_count,
+            state.grid_zmax, state.grid_cand, state.cand_tri, state.cand_plane, state.cand_box)
         if tm >= 0:
             vm = (row_vec3(state.v, e, row_i32(model.tri, tm, 0)) * bc[0]
                   + row_vec3(state.v, e, row_i32(model.tri, tm, 1)) * bc[1]
@@ -1450,7 +1454,6 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params)
             dmat = dmat + contact_damping_matrix(nrm, cc, cf)
             dang = dang + (cc + cf) * wp.dot(r, r)
         if has_domes:
-            cell = grid_cell(e, o, pw, state.grid_origin)
             if cell_i32(state.near_tip_count, e, o, cell) > 0:
                 fd, dd, ds = dome_contacts(e, o, cell, pw, vp, rad, kc, cc, state.tips,
                                            state.tip_vel, state.near_tip, state.near_tip_count,
