@@ -993,7 +993,8 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
                             cand_plane: wp.array3d(dtype=wp.vec4),
                             cand_box: wp.array3d(dtype=wp.vec4)):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
-    binned in its grid cell (``grid_cell``): (triangle or -1, barycentric weights, normal, penetration m).
+    binned in its grid cell (``grid_cell``): (triangle or -1, barycentric weights, normal,
+    penetration m).
     ``cand_plane``/``cand_box`` hold each candidate's plane and reach-grown xy box at the
     current positions (``candidate_frame``, computed once per substep, not once per
     sample)."""
