@@ -81,8 +81,11 @@ wp.config.quiet = True
 wp.set_module_options({"enable_backward": False})
 # CPU: Warp's default flags cap LLVM's SLP vectoriser at recursion depth 4, which stops it
 # short of the long lane-wise expression trees of ``fabric_group8``; LLVM's own depth (12)
-# vectorises them (the fabric loop takes half the time). Ignored on CUDA.
-CPU_COMPILER_FLAGS = ("-march=native -mllvm=-inline-threshold=9000 "
+# vectorises them (the fabric loop takes half the time). -ffp-contract=fast lets a*b + c
+# across Warp's one-operation-per-statement code become FMAs (as NVRTC does by default on
+# CUDA): 72 -> 373 FMAs in the fused kernel, ~2 % faster; not fast-math (IEEE compares and
+# NaNs stay). Ignored on CUDA.
+CPU_COMPILER_FLAGS = ("-march=native -ffp-contract=fast -mllvm=-inline-threshold=9000 "
                       "-mllvm=-inline-cold-callsite-threshold=3000")
 wp.set_module_options({"cpu_compiler_flags": CPU_COMPILER_FLAGS})
 
