@@ -182,6 +182,18 @@ class MembraneMesh:
                  - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
         tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
         tri = tri[np.abs(cross) > 1e-6 * h * h]
+        # Number nodes and triangles in spatial order (rows of the lattice, then x), after
+        # the triangulation (so it is the same one): neighbours get nearby indices, so the
+        # simulator's per-node and per-triangle passes walk memory in order. (Built as
+        # above, the rim nodes came last and a triangle's nodes were ~300 indices apart.)
+        order = np.lexsort((xy[:, 0], np.floor((xy[:, 1] - y_min) / hy + 0.5)))
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        xy, lock_tip, offsets = xy[order], lock_tip[order], offsets[order]
+        on_lattice_a, on_edge_a = on_lattice_a[order], on_edge_a[order]
+        tri = inverse[tri]
+        c = xy[tri].mean(axis=1)
+        tri = tri[np.lexsort((c[:, 0], np.floor((c[:, 1] - y_min) / hy)))]
         tip_nodes = np.full(geometry.n_tips, -1, dtype=np.int64)
         centre = np.flatnonzero((lock_tip >= 0) & (np.linalg.norm(offsets, axis=1) == 0))
         tip_nodes[lock_tip[centre]] = centre
