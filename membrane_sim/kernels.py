@@ -1227,7 +1227,13 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
 @wp.func
 def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     """Bin the triangles near object o into its contact grid (GRID x GRID cells over the
-    object's bounding square + margin) and list the dome caps near it."""
+    box of its samples + margin) and list the dome caps near it.
+
+    Only cells a sample can reach before the next rebuild (within margin + skin of a
+    sample's current xy) are live; the others get count -1 (nothing is binned there, and no
+    sample can be there), and a triangle that overlaps no live cell is not a candidate: it
+    gets no frame per substep. (For a yawed box the square grid is mostly outside its
+    footprint: at d/4, 252 candidates became ~100.)"""
     if state.lost[e, o] != 0:
         state.near_zmax[e, o] = -1.0e9
         state.cand_count[e, o] = 0
@@ -1253,9 +1259,18 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     inv_cs = 1.0 / cs
     state.grid_origin[e, o] = wp.vec3(x0, y0, inv_cs)
     for k in range(GRID * GRID):
-        state.grid_count[e, o, k] = 0
+        state.grid_count[e, o, k] = -1
         state.grid_zmax[e, o, k] = -1.0e9
         state.near_tip_count[e, o, k] = 0
+    for j in range(start, start + model.obj_sample_count[o]):
+        pw = pos + rot * ld_vec3(model.samples, j)
+        ix0 = wp.clamp(int(wp.floor((pw[0] - pad - x0) * inv_cs)), 0, GRID - 1)
+        ix1 = wp.clamp(int(wp.floor((pw[0] + pad - x0) * inv_cs)), 0, GRID - 1)
+        iy0 = wp.clamp(int(wp.floor((pw[1] - pad - y0) * inv_cs)), 0, GRID - 1)
+        iy1 = wp.clamp(int(wp.floor((pw[1] + pad - y0) * inv_cs)), 0, GRID - 1)
+        for iy in range(iy0, iy1 + 1):
+            for ix in range(ix0, ix1 + 1):
+                state.grid_count[e, o, iy * GRID + ix] = 0
     grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
     zmax_all = float(-1.0e9)
     n_cand = int(0)
@@ -1277,23 +1292,28 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         if z_low > hi_z:
             continue
-        state.cand_tri[e, o, n_cand] = t
         ix0 = wp.clamp(int(wp.floor((lo_x - x0) * inv_cs)), 0, GRID - 1)
         ix1 = wp.clamp(int(wp.floor((hi_x - x0) * inv_cs)), 0, GRID - 1)
         iy0 = wp.clamp(int(wp.floor((lo_y - y0) * inv_cs)), 0, GRID - 1)
         iy1 = wp.clamp(int(wp.floor((hi_y - y0) * inv_cs)), 0, GRID - 1)
-        zmax_all = wp.max(zmax_all, hi_z)
+        binned = int(0)
         for iy in range(iy0, iy1 + 1):
             for ix in range(ix0, ix1 + 1):
                 cell = iy * GRID + ix
                 n = state.grid_count[e, o, cell]
+                if n < 0:  # no sample reaches this cell
+                    continue
+                binned = 1
                 if n < GRID_SLOTS:
                     state.grid_cand[e, o, cell * GRID_SLOTS + n] = n_cand
                     state.grid_count[e, o, cell] = n + 1
                 else:
                     state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
                 state.grid_zmax[e, o, cell] = wp.max(state.grid_zmax[e, o, cell], hi_z)
-        n_cand += 1
+        if binned != 0:
+            state.cand_tri[e, o, n_cand] = t
+            zmax_all = wp.max(zmax_all, hi_z)
+            n_cand += 1
     dome_base = wp.sqrt(wp.max(2.0 * p.dome_radius * p.dome_height
                                - p.dome_height * p.dome_height, 0.0))
     if p.dome_height > 0.0:
@@ -1304,7 +1324,6 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 continue
             if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
                 continue
-            zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
             ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) * inv_cs)), 0, GRID - 1)
             ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) * inv_cs)), 0, GRID - 1)
             iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) * inv_cs)), 0, GRID - 1)
@@ -1312,6 +1331,9 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             for iy in range(iy0, iy1 + 1):
                 for ix in range(ix0, ix1 + 1):
                     cell = iy * GRID + ix
+                    if state.grid_count[e, o, cell] < 0:  # no sample reaches this cell
+                        continue
+                    zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
                     n = state.near_tip_count[e, o, cell]
                     if n < TIP_SLOTS:
                         state.near_tip[e, o, cell * TIP_SLOTS + n] = t
