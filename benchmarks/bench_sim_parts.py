@@ -14,7 +14,7 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
               accumulators and the integration (``servo_tips_fused``, ``node_pass_fused``)
   contact     the fused kernel's own contact code: the candidate triangles' frames, then
               every surface sample of the box against its grid cell's triangles and domes
-              (``candidate_frames``, ``object_contacts_fused``)
+              (``object_contacts_fused``, frames computed on first use)
   broadphase  one rebuild of the box's contact lists (amortised: it runs only when the
               motion bound reaches the margin; ``rebuilds_per_step`` says how often)
 
@@ -79,10 +79,8 @@ def _nodes(model: K.Model, state: K.State, p: K.Params, fab: K.Fabric, reps: int
 def _contact(model: K.Model, state: K.State, p: K.Params, reps: int):
     e = wp.tid()
     for _r in range(reps):
-        for o in range(state.obj_pos.shape[1]):
-            K.candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
-                               state)
-            K.object_contacts_fused(e, o, model, state, p)
+        for o in range(state.obj_pos.shape[1]):  # a fresh stamp per rep: frames recomputed
+            K.object_contacts_fused(e, o, model, state, p, (1 << 20) + _r)
 
 
 @wp.kernel

@@ -231,6 +231,7 @@ class State:
                                             # unit normal and n . x0 (m),
     cand_box: wp.array3d(dtype=wp.vec4)     # and its xy box grown by the object's reach (m):
                                             # x min, y min, x max, y max
+    cand_stamp: wp.array3d(dtype=wp.int32)  # (E, n_obj, n_tri) substep + 1 the frame is of
     cand_count: wp.array2d(dtype=wp.int32)  # (E, n_obj)
     near_tip: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*TIP_SLOTS) domes per cell
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
@@ -300,6 +301,10 @@ _CELL = ("(reinterpret_cast<decltype(a.data)>(reinterpret_cast<char*>(a.data)"
 
 @wp.func_native(f"return {_CELL}[i];")
 def cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int) -> wp.int32: ...
+
+
+@wp.func_native(f"{_CELL}[i] = value;")
+def set_cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int, value: int): ...
 
 
 @wp.func_native(f"return {_CELL}[i];")
@@ -994,13 +999,16 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
                             grid_cand: wp.array3d(dtype=wp.int32),
                             cand_tri: wp.array3d(dtype=wp.int32),
                             cand_plane: wp.array3d(dtype=wp.vec4),
-                            cand_box: wp.array3d(dtype=wp.vec4)):
+                            cand_box: wp.array3d(dtype=wp.vec4),
+                            cand_stamp: wp.array3d(dtype=wp.int32), stamp: int):
     """Deepest contact of the sample sphere (centre pw, radius reach) with the triangles
     binned in its grid cell (``grid_cell``): (triangle or -1, barycentric weights, normal,
     penetration m).
     ``cand_plane``/``cand_box`` hold each candidate's plane and reach-grown xy box at the
-    current positions (``candidate_frame``, computed once per substep, not once per
-    sample)."""
+    current positions (``candidate_frame``): computed once per substep, by the first
+    sample whose cell lists the candidate (``cand_stamp`` != ``stamp``, the substep's
+    number), not once per sample, and not at all for candidates no sample near the
+    membrane lists (at d/4 about 60 % of them)."""
     best_pen = float(0.0)
     best_t = int(-1)
     best_b = wp.vec3(0.0)
@@ -1010,6 +1018,9 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
     count = cell_i32(grid_count, e, o, cell)
     for k in range(count):
         c_k = cell_i32(grid_cand, e, o, cell * GRID_SLOTS + k)
+        if cell_i32(cand_stamp, e, o, c_k) != stamp:
+            candidate_frame(e, o, c_k, reach, tri, x, cand_tri, cand_plane, cand_box,
+                            cand_stamp, stamp)
         # Exact early outs before the closest point (they only skip triangles whose
         # penetration would be 0): a sample outside the triangle's current xy box grown
         # by the reach is farther than the reach from it (above the plane) and does not
@@ -1053,21 +1064,14 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
 
 
 @wp.func
-def candidate_frames(e: int, o: int, reach: float, tri: wp.array2d(dtype=wp.int32),
-                     x: wp.array2d(dtype=wp.vec3), state: State):
-    """Plane and reach-grown xy box of each of object o's candidate triangles at the
-    current positions, once per substep (fused path; ``frames_parallel`` on CUDA)."""
-    for k in range(state.cand_count[e, o]):
-        candidate_frame(e, o, k, reach, tri, x, state)
-
-
-@wp.func
 def candidate_frame(e: int, o: int, k: int, reach: float, tri: wp.array2d(dtype=wp.int32),
-                    x: wp.array2d(dtype=wp.vec3), state: State):
+                    x: wp.array2d(dtype=wp.vec3), cand_tri: wp.array3d(dtype=wp.int32),
+                    cand_plane: wp.array3d(dtype=wp.vec4), cand_box: wp.array3d(dtype=wp.vec4),
+                    cand_stamp: wp.array3d(dtype=wp.int32), stamp: int):
     """Candidate k of object o: unit normal and offset (n, n . a) of its triangle's plane
     (a degenerate triangle gets (0, -1e30): every point is then far above it) and its
-    xy box grown by ``reach`` (m), at the current positions."""
-    t = cell_i32(state.cand_tri, e, o, k)
+    xy box grown by ``reach`` (m), at the current positions; marked with ``stamp``."""
+    t = cell_i32(cand_tri, e, o, k)
     a = row_vec3(x, e, row_i32(tri, t, 0))
     b = row_vec3(x, e, row_i32(tri, t, 1))
     c = row_vec3(x, e, row_i32(tri, t, 2))
@@ -1077,10 +1081,11 @@ def candidate_frame(e: int, o: int, k: int, reach: float, tri: wp.array2d(dtype=
     if ln >= 1.0e-14:
         nrm = nrm * (1.0 / ln)
         plane = wp.vec4(nrm[0], nrm[1], nrm[2], wp.dot(nrm, a))
-    set_cell_vec4(state.cand_plane, e, o, k, plane)
-    set_cell_vec4(state.cand_box, e, o, k, wp.vec4(
+    set_cell_vec4(cand_plane, e, o, k, plane)
+    set_cell_vec4(cand_box, e, o, k, wp.vec4(
         wp.min(wp.min(a[0], b[0]), c[0]) - reach, wp.min(wp.min(a[1], b[1]), c[1]) - reach,
         wp.max(wp.max(a[0], b[0]), c[0]) + reach, wp.max(wp.max(a[1], b[1]), c[1]) + reach))
+    set_cell_i32(cand_stamp, e, o, k, stamp)
 
 
 @wp.func
@@ -1201,7 +1206,8 @@ def sample_contacts(e: int, o: int, j: int, model: Model, state: State, p: Param
         t, bc, nrm, pen = membrane_contact_search(e, o, pw, cell, reach, p.depth_max, state.x,
                                                   model.tri, state.grid_count, state.grid_zmax,
                                                   state.grid_cand, state.cand_tri,
-                                                  state.cand_plane, state.cand_box)
+                                                  state.cand_plane, state.cand_box,
+                                                  state.cand_stamp, state.substep[e] + 1)
         if t >= 0:
             i0 = model.tri[t, 0]
             i1 = model.tri[t, 1]
@@ -1343,6 +1349,8 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     # Highest membrane or dome point near the object (+ margin): samples above skip.
     state.near_zmax[e, o] = zmax_all
     state.cand_count[e, o] = n_cand
+    for k in range(n_cand):  # new list: no frame is current
+        state.cand_stamp[e, o, k] = -1
 
 
 @wp.func
@@ -1431,7 +1439,7 @@ def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric)
 
 
 @wp.func
-def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params):
+def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params, stamp: int):
     """Step 2, contacts of object o: every surface sample against the membrane triangles
     and dome caps of its grid cell (and the other objects' samples). The reactions go to
     the nodes' extra-force accumulators, the totals to the object's force, torque and
@@ -1468,7 +1476,8 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params)
         cell = grid_index(pw[0], pw[1], g[0], g[1], g[2])
         tm, bc, nrm, pen = membrane_contact_search(
             e, o, pw, cell, reach, p.depth_max, state.x, model.tri, state.grid_count,
-            state.grid_zmax, state.grid_cand, state.cand_tri, state.cand_plane, state.cand_box)
+            state.grid_zmax, state.grid_cand, state.cand_tri, state.cand_plane, state.cand_box,
+            state.cand_stamp, stamp)
         if tm >= 0:
             vm = (row_vec3(state.v, e, row_i32(model.tri, tm, 0)) * bc[0]
                   + row_vec3(state.v, e, row_i32(model.tri, tm, 1)) * bc[1]
@@ -1581,11 +1590,8 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
             state.obj_torque[e, o] = wp.vec3(0.0)
             state.obj_damp[e, o] = wp.mat33(0.0)
             state.obj_damp_ang[e, o] = 0.0
-        for o in range(n_obj):
-            candidate_frames(e, o, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
-                             state)
-        for o in range(n_obj):
-            object_contacts_fused(e, o, model, state, p)
+        for o in range(n_obj):  # (candidate frames: on first use, stamped with the substep)
+            object_contacts_fused(e, o, model, state, p, state.substep[e] + 1)
         # 3. per free node: sum the forces and integrate
         has_bending = int(0)
         if p.bending_stiffness > 0.0 and state.substep[e] % p.bending_every == 0:
@@ -1694,7 +1700,9 @@ def objects_prepare_parallel(state: State):
 def frames_parallel(model: Model, state: State, p: Params):
     e, o, k = wp.tid()
     if k < state.cand_count[e, o]:
-        candidate_frame(e, o, k, model.obj_sample_radius[o] + p.skin, model.tri, state.x, state)
+        candidate_frame(e, o, k, model.obj_sample_radius[o] + p.skin, model.tri, state.x,
+                        state.cand_tri, state.cand_plane, state.cand_box, state.cand_stamp,
+                        state.substep[e] + 1)
 
 
 @wp.kernel

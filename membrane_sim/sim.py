@@ -417,6 +417,7 @@ class MembraneArraySim(Array):
         s.cand_tri = wp.zeros((E, n_o, n_cand), dtype=wp.int32, device=dev)
         s.cand_plane = wp.zeros((E, n_o, n_cand), dtype=wp.vec4, device=dev)
         s.cand_box = wp.zeros((E, n_o, n_cand), dtype=wp.vec4, device=dev)
+        s.cand_stamp = wp.full((E, n_o, n_cand), -1, dtype=wp.int32, device=dev)
         s.cand_count = wp.zeros((E, n_o), dtype=wp.int32, device=dev)
         s.near_zmax = wp.zeros((E, n_o), dtype=float, device=dev)
         s.near_tip = wp.zeros((E, n_o, G2 * K.TIP_SLOTS), dtype=wp.int32, device=dev)
