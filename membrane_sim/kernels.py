@@ -1094,13 +1094,15 @@ def apply_membrane_reaction(e: int, t: int, bc: wp.vec3, force: wp.vec3, c: floa
                             f: wp.array2d(dtype=wp.vec3), damp: wp.array2d(dtype=float),
                             stiff: wp.array2d(dtype=float)):
     """Reaction on the triangle's free nodes, with its damping (N s/m) and normal
-    stiffness row bound ``kc w_k sum_l w_l = kc w_k`` (N/m)."""
+    stiffness row bound ``kc w_k sum_l w_l = kc w_k`` (N/m; ``kc`` = 0: no stiffness
+    bound is wanted, and ``stiff`` is left alone)."""
     for k in range(3):
         n = tri[t, k]
         if lock_tip[n] < 0:
             wp.atomic_sub(f, e, n, force * bc[k])
             wp.atomic_add(damp, e, n, c * bc[k])
-            wp.atomic_add(stiff, e, n, kc * bc[k])
+            if kc > 0.0:
+                wp.atomic_add(stiff, e, n, kc * bc[k])
 
 
 @wp.func
@@ -1461,6 +1463,9 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params,
     kc = model.obj_contact_k[o]
     cc = model.obj_contact_c[o]
     reach = rad + p.skin
+    kc_bound = float(0.0)  # the nodes' stiffness bounds only matter to mass scaling
+    if p.mass_scale > 0.0:
+        kc_bound = kc
     zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
     has_domes = p.dome_height > 0.0
     for j in range(start, start + model.obj_sample_count[o]):
@@ -1483,8 +1488,9 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params,
                   + row_vec3(state.v, e, row_i32(model.tri, tm, 1)) * bc[1]
                   + row_vec3(state.v, e, row_i32(model.tri, tm, 2)) * bc[2])
             fm, cf = contact_force(nrm, pen, vp - vm, kc, cc, p.friction, p.friction_velocity)
-            apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc, model.tri, model.lock_tip,
-                                    state.f_extra, state.d_extra, state.k_extra)
+            apply_membrane_reaction(e, tm, bc, fm, cc + cf, kc_bound, model.tri,
+                                    model.lock_tip, state.f_extra, state.d_extra,
+                                    state.k_extra)
             fj = fj + fm
             dmat = dmat + contact_damping_matrix(nrm, cc, cf)
             dang = dang + (cc + cf) * wp.dot(r, r)
@@ -1520,7 +1526,10 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
         vn = row_vec3(state.v, e, n)
         mass = ld_f32(model.node_mass, n)
         fn = p.gravity * mass - vn * ld_f32(model.node_drag, n) + row_vec3(state.f_extra, e, n)
-        kn = row_f32(state.k_extra, e, n)
+        kn = float(0.0)
+        if want_stiff != 0:  # (k_extra is only written when it is wanted)
+            kn = row_f32(state.k_extra, e, n)
+            set_row_f32(state.k_extra, e, n, 0.0)
         if has_bending != 0:
             fn = fn - bending_row(e, k, model, state.x, state.tips) * bend_scale
         if simd:
@@ -1536,7 +1545,6 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
                                              + row_f32(state.d_extra, e, n))))
         set_row_vec3(state.f_extra, e, n, wp.vec3(0.0))
         set_row_f32(state.d_extra, e, n, 0.0)
-        set_row_f32(state.k_extra, e, n, 0.0)
         s2 = wp.dot(v, v)
         if not (s2 <= max2):  # also catches NaN
             state.status[e] = state.substep[e] + 1
