@@ -10,9 +10,12 @@ two launch strategies (``membrane_sim.sim`` picks one):
   per ``step()`` call. Its orthotropic fabric loop (``fabric_group8``) evaluates
   ``LANES`` = 8 triangles at once on ``vec8`` values, with selects for the scalar
   routine's branches, and stores the lane results whole, which is what lets the compiler
-  use SIMD registers (same equations; tested against ``fabric_triangle_forces``); one
-  pass per free node then gathers its lanes (``gather_fabric8``), adds gravity, drag,
-  the bending impulse and the contact accumulators, and integrates.
+  use SIMD registers (same equations; tested against ``fabric_triangle_forces``); its
+  strain rates come from the edge vectors it stored at the previous substep (see
+  ``fabric_group8``). One pass per free node then gathers its lanes (``gather_fabric8``),
+  adds gravity, drag, the bending impulse and the contact accumulators, and integrates.
+  Its hot loops read arrays through the raw accessors below (``ld_*``, ``row_*``,
+  ``cell_*``).
 * ``*_parallel`` kernels - one thread per (env, element); a substep is ~10 launches,
   captured in a CUDA graph by ``sim.py``. This is the GPU path (it also runs, slowly,
   on the CPU, which is how its equivalence with the fused path is tested).
@@ -63,8 +66,10 @@ sum over substeps of (fastest node or tip speed + fastest object surface speed) 
 reaches ``broadphase_margin``, and at least every ``broadphase_every`` physics steps,
 each object bins the membrane
 triangles near it (grown by sample radius + skin + margin) and the dome caps into a
-GRID x GRID grid over its bounding square; a sample then tests only its cell's entries.
-Lock triangles under a dome cap are not candidates (the cap covers the lock patch).
+GRID x GRID grid over the box of its samples (only into cells a sample can reach before
+the next rebuild); a sample then tests only its cell's entries, against each candidate's
+plane and reach-grown box at the current positions (computed once per substep, on first
+use). Lock triangles under a dome cap are not candidates (the cap covers the lock patch).
 
 Stability guard: a non-finite or runaway node/object (speed above ``max_speed``) stops
 that environment and records the substep in ``status`` (1-based); ``sim.py`` raises.
