@@ -250,3 +250,23 @@ def test_motion_bounded_rebuilds_find_the_same_contacts(geometry, box):
     n_lazy, n_eager = lazy._state.rebuilds.numpy()[0], eager._state.rebuilds.numpy()[0]
     assert n_eager == 600 * eager.substeps and n_lazy < n_eager / 20, (n_lazy, n_eager)
     np.testing.assert_allclose(a, b, atol=1e-7)
+
+
+def test_arrays_read_raw_must_be_contiguous(geometry):
+    """The fused kernel reads its arrays through raw accessors that assume a contiguous
+    last dimension; a strided view must be refused, not read wrongly."""
+    import warp as wp
+
+    from membrane_sim import sim as sim_module
+
+    sim = MembraneArraySim(geometry)
+    K, model, state = sim._K, sim._model, sim._state
+    sim_module._check_contiguous(K, model, state)  # as built: fine
+    wide = wp.zeros((1, 2 * sim.mesh.n_nodes), dtype=wp.vec3)
+    saved = state.v
+    try:
+        state.v = wide[:, ::2]  # every other node: stride 24 bytes, not 12
+        with pytest.raises(RuntimeError, match="State.v must be contiguous"):
+            sim_module._check_contiguous(K, model, state)
+    finally:
+        state.v = saved
