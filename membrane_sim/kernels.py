@@ -679,6 +679,8 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     w2x = vec8f()
     w2y = vec8f()
     w2z = vec8f()
+    # The position loads are written out in both branches: one shared loop before the
+    # branch measured 1-2 % slower on the fused step (the hot branch compiles worse).
     if from_edges != 0:
         for j in range(LANES):
             p0 = row_vec3(x, e, nn[j])
