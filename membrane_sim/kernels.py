@@ -325,10 +325,6 @@ def set_cell_vec4(a: wp.array3d(dtype=wp.vec4), e: int, o: int, i: int, value: w
 
 
 @wp.func_native(f"return {_ROW}[i];")
-def row_vec4(a: wp.array2d(dtype=wp.vec4), e: int, i: int) -> wp.vec4: ...
-
-
-@wp.func_native(f"return {_ROW}[i];")
 def row_i32(a: wp.array2d(dtype=wp.int32), e: int, i: int) -> wp.int32: ...
 
 
