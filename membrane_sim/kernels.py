@@ -225,7 +225,7 @@ class State:
     obj_damp_ang: wp.array2d(dtype=float)
     lost: wp.array2d(dtype=wp.int32)
     grid_origin: wp.array2d(dtype=wp.vec3)  # (E, n_obj) x0, y0 (m), 1 / cell size (1/m)
-    grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: overflow
+    grid_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID); -1: no sample reaches it
     grid_zmax: wp.array3d(dtype=float)      # (E, n_obj, GRID*GRID) m
     grid_cand: wp.array3d(dtype=wp.int32)   # (E, n_obj, GRID*GRID*GRID_SLOTS) candidate
                                             # indices (into cand_tri) binned per cell
