@@ -1011,7 +1011,7 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
     current positions (``candidate_frame``): computed once per substep, by the first
     sample whose cell lists the candidate (``cand_stamp`` != ``stamp``, the substep's
     number), not once per sample, and not at all for candidates no sample near the
-    membrane lists (at d/4 about 60 % of them)."""
+    membrane lists (about half of them at d/4 in the benchmark scene: 92 of 197)."""
     best_pen = float(0.0)
     best_t = int(-1)
     best_b = wp.vec3(0.0)
@@ -1243,8 +1243,8 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     Only cells a sample can reach before the next rebuild (within margin + skin of a
     sample's current xy) are live; the others get count -1 (nothing is binned there, and no
     sample can be there), and a triangle that overlaps no live cell is not a candidate: it
-    gets no frame per substep. (For a yawed box the square grid is mostly outside its
-    footprint: at d/4, 252 candidates became ~100.)"""
+    gets no candidate entry. (For a yawed box the square grid reaches well outside its
+    footprint; in the benchmark scene at d/4 this took 252 candidates to 197.)"""
     if state.lost[e, o] != 0:
         state.near_zmax[e, o] = -1.0e9
         state.cand_count[e, o] = 0
