@@ -1147,9 +1147,14 @@ def grid_index(px: float, py: float, x0: float, y0: float, inv_cs: float):
     """Cell of the point (px, py) in the grid with corner (x0, y0) and cells 1/inv_cs
     wide, clamped to the grid; the broadphase bins with the same arithmetic, so a point
     inside a binned box always lands in one of the box's cells."""
-    ix = wp.clamp(int(wp.floor((px - x0) * inv_cs)), 0, GRID - 1)
-    iy = wp.clamp(int(wp.floor((py - y0) * inv_cs)), 0, GRID - 1)
-    return iy * GRID + ix
+    return grid_coord(py, y0, inv_cs) * GRID + grid_coord(px, x0, inv_cs)
+
+
+@wp.func
+def grid_coord(v: float, v0: float, inv_cs: float):
+    """Column (or row) of coordinate v in a grid starting at v0 with cells 1/inv_cs wide,
+    clamped to the grid: the one formula both the sample lookup and the binning use."""
+    return wp.clamp(int(wp.floor((v - v0) * inv_cs)), 0, GRID - 1)
 
 
 @wp.func
@@ -1275,10 +1280,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         state.near_tip_count[e, o, k] = 0
     for j in range(start, start + model.obj_sample_count[o]):
         pw = pos + rot * ld_vec3(model.samples, j)
-        ix0 = wp.clamp(int(wp.floor((pw[0] - pad - x0) * inv_cs)), 0, GRID - 1)
-        ix1 = wp.clamp(int(wp.floor((pw[0] + pad - x0) * inv_cs)), 0, GRID - 1)
-        iy0 = wp.clamp(int(wp.floor((pw[1] - pad - y0) * inv_cs)), 0, GRID - 1)
-        iy1 = wp.clamp(int(wp.floor((pw[1] + pad - y0) * inv_cs)), 0, GRID - 1)
+        ix0 = grid_coord(pw[0] - pad, x0, inv_cs)
+        ix1 = grid_coord(pw[0] + pad, x0, inv_cs)
+        iy0 = grid_coord(pw[1] - pad, y0, inv_cs)
+        iy1 = grid_coord(pw[1] + pad, y0, inv_cs)
         for iy in range(iy0, iy1 + 1):
             for ix in range(ix0, ix1 + 1):
                 state.grid_count[e, o, iy * GRID + ix] = 0
@@ -1303,10 +1308,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
             continue
         if z_low > hi_z:
             continue
-        ix0 = wp.clamp(int(wp.floor((lo_x - x0) * inv_cs)), 0, GRID - 1)
-        ix1 = wp.clamp(int(wp.floor((hi_x - x0) * inv_cs)), 0, GRID - 1)
-        iy0 = wp.clamp(int(wp.floor((lo_y - y0) * inv_cs)), 0, GRID - 1)
-        iy1 = wp.clamp(int(wp.floor((hi_y - y0) * inv_cs)), 0, GRID - 1)
+        ix0 = grid_coord(lo_x, x0, inv_cs)
+        ix1 = grid_coord(hi_x, x0, inv_cs)
+        iy0 = grid_coord(lo_y, y0, inv_cs)
+        iy1 = grid_coord(hi_y, y0, inv_cs)
         binned = int(0)
         for iy in range(iy0, iy1 + 1):
             for ix in range(ix0, ix1 + 1):
@@ -1335,10 +1340,10 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                 continue
             if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
                 continue
-            ix0 = wp.clamp(int(wp.floor((tip[0] - reach_d - x0) * inv_cs)), 0, GRID - 1)
-            ix1 = wp.clamp(int(wp.floor((tip[0] + reach_d - x0) * inv_cs)), 0, GRID - 1)
-            iy0 = wp.clamp(int(wp.floor((tip[1] - reach_d - y0) * inv_cs)), 0, GRID - 1)
-            iy1 = wp.clamp(int(wp.floor((tip[1] + reach_d - y0) * inv_cs)), 0, GRID - 1)
+            ix0 = grid_coord(tip[0] - reach_d, x0, inv_cs)
+            ix1 = grid_coord(tip[0] + reach_d, x0, inv_cs)
+            iy0 = grid_coord(tip[1] - reach_d, y0, inv_cs)
+            iy1 = grid_coord(tip[1] + reach_d, y0, inv_cs)
             for iy in range(iy0, iy1 + 1):
                 for ix in range(ix0, ix1 + 1):
                     cell = iy * GRID + ix
