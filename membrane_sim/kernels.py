@@ -1018,9 +1018,11 @@ def membrane_contact_search(e: int, o: int, pw: wp.vec3, cell: int, reach: float
     best_n = wp.vec3(0.0, 0.0, 1.0)
     if pw[2] > cell_f32(grid_zmax, e, o, cell):  # the cell's top includes reach + margin
         return best_t, best_b, best_n, best_pen
-    count = cell_i32(grid_count, e, o, cell)
-    for k in range(count):
-        c_k = cell_i32(grid_cand, e, o, cell * GRID_SLOTS + k)
+    slot = cell * GRID_SLOTS
+    end = slot + cell_i32(grid_count, e, o, cell)
+    while slot < end:  # (a while loop, see the fused kernel's header)
+        c_k = cell_i32(grid_cand, e, o, slot)
+        slot += 1
         if cell_i32(cand_stamp, e, o, c_k) != stamp:
             candidate_frame(e, o, c_k, reach, tri, x, cand_tri, cand_plane, cand_box,
                             cand_stamp, stamp)
@@ -1118,8 +1120,11 @@ def dome_contacts(e: int, o: int, cell: int, pw: wp.vec3, vp: wp.vec3, rad: floa
     force = wp.vec3(0.0)
     dmat = wp.mat33(0.0)
     dsum = float(0.0)
-    for k in range(near_tip_count[e, o, cell]):
-        t = near_tip[e, o, cell * TIP_SLOTS + k]
+    slot = cell * TIP_SLOTS
+    end = slot + near_tip_count[e, o, cell]
+    while slot < end:
+        t = near_tip[e, o, slot]
+        slot += 1
         tip = tips[e, t]
         centre = tip + wp.vec3(0.0, 0.0, p.dome_height - p.dome_radius)
         diff = pw - centre
@@ -1425,12 +1430,17 @@ def node_inertia(n: int, e: int, model: Model, state: State, p: Params):
 # ----------------------------------------------------------------------------------
 # Its phases are functions of their own so that benchmarks/bench_sim_parts.py times the
 # very code the kernel runs (they are inlined into it).
+# Its hot loops (and the contact search's) are while loops, not range(): Warp's range()
+# keeps a range_t whose iter_cmp tests the step's sign on every pass, which LLVM does not
+# fold away here; the while loops made the fused step 5 % faster, bitwise the same.
 @wp.func
 def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric):
     """Step 1: every tip one servo step toward its target, its lock nodes placed rigidly
     with it; returns the fastest tip speed (m/s)."""
     vmax = float(0.0)
-    for t in range(state.tips.shape[1]):
+    t = int(0)
+    n_tips = state.tips.shape[1]
+    while t < n_tips:
         old = row_vec3(state.tips, e, t)
         new = old + (row_vec3(state.targets, e, t) - old) * p.servo_alpha
         set_row_vec3(state.tips, e, t, new)
@@ -1438,13 +1448,17 @@ def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric)
         set_row_vec3(state.tip_vel, e, t, tv)
         vmax = wp.max(vmax, wp.length(tv))
         # this tip's lock nodes (contiguous in the per-tip lists)
-        for q in range(ld_i32(model.tip_lock_row, t), ld_i32(model.tip_lock_row, t + 1)):
+        q = ld_i32(model.tip_lock_row, t)
+        t += 1
+        q_end = ld_i32(model.tip_lock_row, t)
+        while q < q_end:
             n = ld_i32(model.tip_lock_node, q)
             set_row_vec3(state.x, e, n, new + ld_vec3(model.tip_lock_offset, q))
             set_row_vec3(state.v, e, n, tv)
             if fab.kind != 0:  # the isotropic triangles also add to lock nodes
                 state.f_extra[e, n] = wp.vec3(0.0)
                 state.k_extra[e, n] = 0.0
+            q += 1
     return vmax
 
 
@@ -1476,8 +1490,11 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params,
         kc_bound = kc
     zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
     has_domes = p.dome_height > 0.0
-    for j in range(start, start + model.obj_sample_count[o]):
+    j = start
+    j_end = start + model.obj_sample_count[o]
+    while j < j_end:
         r = rot * ld_vec3(model.samples, j)
+        j += 1
         pw = pos + r
         vp = vel + wp.cross(angvel, r)
         if n_obj > 1:
@@ -1529,7 +1546,9 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
     bend_scale = p.bending_stiffness * float(p.bending_every)
     max2 = p.max_speed * p.max_speed
     v2max = float(0.0)
-    for k in range(model.free_nodes.shape[0]):
+    k = int(0)
+    n_free = model.free_nodes.shape[0]
+    while k < n_free:
         n = ld_i32(model.free_nodes, k)
         vn = row_vec3(state.v, e, n)
         mass = ld_f32(model.node_mass, n)
@@ -1559,6 +1578,7 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
         v2max = wp.max(v2max, s2)
         set_row_vec3(state.v, e, n, v)
         set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
+        k += 1
     return v2max
 
 
@@ -1568,6 +1588,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     e = wp.tid()
     n_obj = state.obj_pos.shape[1]
     n_active = model.active_tri.shape[0]
+    n_groups = model.tri8_node.shape[0]
     want_stiff = int(0)
     if p.mass_scale > 0.0:
         want_stiff = 1
@@ -1593,9 +1614,11 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # the isotropic kind adds straight into the extra-force accumulators), then the
         # contacts (into the same accumulators)
         if fab.kind == 0:
-            for g in range(model.tri8_node.shape[0]):
+            g = int(0)
+            while g < n_groups:
                 fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
                               state.tri8_edge, from_edges, inv_dt)
+                g += 1
         else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
