@@ -312,6 +312,10 @@ def cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int) -> wp.int32:
 def set_cell_i32(a: wp.array3d(dtype=wp.int32), e: int, o: int, i: int, value: int): ...
 
 
+@wp.func_native(f"{_CELL}[i] = value;")
+def set_cell_f32(a: wp.array3d(dtype=float), e: int, o: int, i: int, value: float): ...
+
+
 @wp.func_native(f"return {_CELL}[i];")
 def cell_f32(a: wp.array3d(dtype=float), e: int, o: int, i: int) -> float: ...
 
@@ -1289,9 +1293,13 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         ix1 = grid_coord(pw[0] + pad, x0, inv_cs)
         iy0 = grid_coord(pw[1] - pad, y0, inv_cs)
         iy1 = grid_coord(pw[1] + pad, y0, inv_cs)
-        for iy in range(iy0, iy1 + 1):
-            for ix in range(ix0, ix1 + 1):
+        iy = iy0
+        while iy <= iy1:
+            ix = ix0
+            while ix <= ix1:
                 state.grid_count[e, o, iy * GRID + ix] = 0
+                ix += 1
+            iy += 1
     grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
     zmax_all = float(-1.0e9)
     n_cand = int(0)
@@ -1318,19 +1326,25 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         iy0 = grid_coord(lo_y, y0, inv_cs)
         iy1 = grid_coord(hi_y, y0, inv_cs)
         binned = int(0)
-        for iy in range(iy0, iy1 + 1):
-            for ix in range(ix0, ix1 + 1):
-                cell = iy * GRID + ix
-                n = state.grid_count[e, o, cell]
+        iy = iy0
+        while iy <= iy1:
+            c0 = iy * GRID + ix0
+            c1 = c0 + ix1 - ix0
+            iy += 1
+            while c0 <= c1:
+                cell = c0
+                c0 += 1
+                n = cell_i32(state.grid_count, e, o, cell)
                 if n < 0:  # no sample reaches this cell
                     continue
                 binned = 1
                 if n < GRID_SLOTS:
-                    state.grid_cand[e, o, cell * GRID_SLOTS + n] = n_cand
-                    state.grid_count[e, o, cell] = n + 1
+                    set_cell_i32(state.grid_cand, e, o, cell * GRID_SLOTS + n, n_cand)
+                    set_cell_i32(state.grid_count, e, o, cell, n + 1)
                 else:
                     state.grid_overflow[e] = state.grid_overflow[e] + 1  # sim.py warns
-                state.grid_zmax[e, o, cell] = wp.max(state.grid_zmax[e, o, cell], hi_z)
+                set_cell_f32(state.grid_zmax, e, o, cell,
+                             wp.max(cell_f32(state.grid_zmax, e, o, cell), hi_z))
         if binned != 0:
             state.cand_tri[e, o, n_cand] = t
             zmax_all = wp.max(zmax_all, hi_z)
