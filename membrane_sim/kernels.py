@@ -1270,8 +1270,11 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     lo = wp.vec3(1.0e30)
     hi = wp.vec3(-1.0e30)
     start = model.obj_sample_start[o]
-    for j in range(start, start + model.obj_sample_count[o]):
+    end = start + model.obj_sample_count[o]
+    j = start
+    while j < end:
         pw = pos + rot * ld_vec3(model.samples, j)
+        j += 1
         lo = wp.min(lo, pw)
         hi = wp.max(hi, pw)
     pad = p.broadphase_margin + p.skin
@@ -1283,35 +1286,42 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
     z_low = lo[2] - pad
     inv_cs = 1.0 / cs
     state.grid_origin[e, o] = wp.vec3(x0, y0, inv_cs)
-    for k in range(GRID * GRID):
-        state.grid_count[e, o, k] = -1
-        state.grid_zmax[e, o, k] = -1.0e9
-        state.near_tip_count[e, o, k] = 0
-    for j in range(start, start + model.obj_sample_count[o]):
+    k = int(0)
+    while k < GRID * GRID:
+        set_cell_i32(state.grid_count, e, o, k, -1)
+        set_cell_f32(state.grid_zmax, e, o, k, -1.0e9)
+        set_cell_i32(state.near_tip_count, e, o, k, 0)
+        k += 1
+    j = start
+    while j < end:
         pw = pos + rot * ld_vec3(model.samples, j)
+        j += 1
         ix0 = grid_coord(pw[0] - pad, x0, inv_cs)
         ix1 = grid_coord(pw[0] + pad, x0, inv_cs)
-        iy0 = grid_coord(pw[1] - pad, y0, inv_cs)
+        iy = grid_coord(pw[1] - pad, y0, inv_cs)
         iy1 = grid_coord(pw[1] + pad, y0, inv_cs)
-        iy = iy0
         while iy <= iy1:
-            ix = ix0
-            while ix <= ix1:
-                state.grid_count[e, o, iy * GRID + ix] = 0
-                ix += 1
+            c0 = iy * GRID + ix0
+            c1 = c0 + ix1 - ix0
             iy += 1
+            while c0 <= c1:
+                set_cell_i32(state.grid_count, e, o, c0, 0)
+                c0 += 1
     grow = model.obj_sample_radius[o] + p.skin + p.broadphase_margin
     zmax_all = float(-1.0e9)
     n_cand = int(0)
     cull = half + grow + p.max_drift
-    for k in range(model.contact_tri.shape[0]):
+    k = int(0)
+    n_contact = model.contact_tri.shape[0]
+    while k < n_contact:
         rest = model.contact_tri_rest[k]
+        t = ld_i32(model.contact_tri, k)
+        k += 1
         if wp.abs(rest[0] - c[0]) > cull or wp.abs(rest[1] - c[1]) > cull:
             continue
-        t = model.contact_tri[k]
-        a = state.x[e, model.tri[t, 0]]
-        b = state.x[e, model.tri[t, 1]]
-        d = state.x[e, model.tri[t, 2]]
+        a = row_vec3(state.x, e, row_i32(model.tri, t, 0))
+        b = row_vec3(state.x, e, row_i32(model.tri, t, 1))
+        d = row_vec3(state.x, e, row_i32(model.tri, t, 2))
         lo_x = wp.min(wp.min(a[0], b[0]), d[0]) - grow
         hi_x = wp.max(wp.max(a[0], b[0]), d[0]) + grow
         lo_y = wp.min(wp.min(a[1], b[1]), d[1]) - grow
@@ -1353,33 +1363,42 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                                - p.dome_height * p.dome_height, 0.0))
     if p.dome_height > 0.0:
         reach_d = dome_base + grow
-        for t in range(state.tips.shape[1]):
-            tip = state.tips[e, t]
+        t = int(0)
+        n_tips = state.tips.shape[1]
+        while t < n_tips:
+            tip = row_vec3(state.tips, e, t)
+            t += 1
             if tip[0] + reach_d < x0 or tip[0] - reach_d > x0 + 2.0 * half:
                 continue
             if tip[1] + reach_d < y0 or tip[1] - reach_d > y0 + 2.0 * half:
                 continue
             ix0 = grid_coord(tip[0] - reach_d, x0, inv_cs)
             ix1 = grid_coord(tip[0] + reach_d, x0, inv_cs)
-            iy0 = grid_coord(tip[1] - reach_d, y0, inv_cs)
+            iy = grid_coord(tip[1] - reach_d, y0, inv_cs)
             iy1 = grid_coord(tip[1] + reach_d, y0, inv_cs)
-            for iy in range(iy0, iy1 + 1):
-                for ix in range(ix0, ix1 + 1):
-                    cell = iy * GRID + ix
-                    if state.grid_count[e, o, cell] < 0:  # no sample reaches this cell
+            while iy <= iy1:
+                c0 = iy * GRID + ix0
+                c1 = c0 + ix1 - ix0
+                iy += 1
+                while c0 <= c1:
+                    cell = c0
+                    c0 += 1
+                    if cell_i32(state.grid_count, e, o, cell) < 0:  # no sample reaches it
                         continue
                     zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
-                    n = state.near_tip_count[e, o, cell]
+                    n = cell_i32(state.near_tip_count, e, o, cell)
                     if n < TIP_SLOTS:
-                        state.near_tip[e, o, cell * TIP_SLOTS + n] = t
-                        state.near_tip_count[e, o, cell] = n + 1
+                        set_cell_i32(state.near_tip, e, o, cell * TIP_SLOTS + n, t - 1)
+                        set_cell_i32(state.near_tip_count, e, o, cell, n + 1)
                     else:
                         state.grid_overflow[e] = state.grid_overflow[e] + 1
     # Highest membrane or dome point near the object (+ margin): samples above skip.
     state.near_zmax[e, o] = zmax_all
     state.cand_count[e, o] = n_cand
-    for k in range(n_cand):  # new list: no frame is current
-        state.cand_stamp[e, o, k] = -1
+    k = int(0)
+    while k < n_cand:  # new list: no frame is current
+        set_cell_i32(state.cand_stamp, e, o, k, -1)
+        k += 1
 
 
 @wp.func
