@@ -6,7 +6,7 @@ the 10 mm travelling wave; then each part of the fused CPU kernel's substep runs
 ``--repeat`` launches, on one env and one core:
 
   fabric      the 8-lane SIMD fabric routine over every deformable triangle (its lane
-              results; the nodes gather them in their pass)
+              results; the nodes gather them in their pass: ``fabric_pass_fused``)
   bending     the CSR bending rows of every free node (one impulse: it runs on one
               substep in ``bending_every``)
   nodes       the fused kernel's own tip servo (with each tip's lock nodes) and node
@@ -51,9 +51,7 @@ wp.set_module_options({"cpu_compiler_flags": K.CPU_COMPILER_FLAGS})
 def _fabric(model: K.Model, state: K.State, fab: K.Fabric, p: K.Params, reps: int):
     e = wp.tid()
     for _r in range(reps):  # as on every substep but a launch's first: rates from the edges
-        for g in range(model.tri8_node.shape[0]):
-            K.fabric_group8(e, g, model, state.x, state.v, state.tri8_out, 0, fab,
-                            state.tri8_edge, 1, 1.0 / p.dt)
+        K.fabric_pass_fused(e, model, state, 0, fab, 1, 1.0 / p.dt)
 
 
 @wp.kernel

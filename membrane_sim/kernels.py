@@ -89,8 +89,11 @@ wp.set_module_options({"enable_backward": False})
 # vectorises them (the fabric loop takes half the time). -ffp-contract=fast lets a*b + c
 # across Warp's one-operation-per-statement code become FMAs (as NVRTC does by default on
 # CUDA): 72 -> 373 FMAs in the fused kernel, ~2 % faster; not fast-math (IEEE compares and
-# NaNs stay). Ignored on CUDA.
-CPU_COMPILER_FLAGS = ("-march=native -ffp-contract=fast -mllvm=-inline-threshold=9000 "
+# NaNs stay). The inline thresholds keep every function of the fused kernel inlined: one
+# left out of line receives the Model/State structs by value, a copy of a few kB per call
+# (two fabric_group8 call sites in fabric_pass_fused pushed it out of line at 9000: the
+# step ran 28 % slower). Ignored on CUDA.
+CPU_COMPILER_FLAGS = ("-march=native -ffp-contract=fast -mllvm=-inline-threshold=40000 "
                       "-mllvm=-inline-cold-callsite-threshold=3000")
 wp.set_module_options({"cpu_compiler_flags": CPU_COMPILER_FLAGS})
 
@@ -1496,6 +1499,34 @@ def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric)
 
 
 @wp.func
+def fabric_pass_fused(e: int, model: Model, state: State, want_stiff: int, fab: Fabric,
+                      from_edges: int, inv_dt: float):
+    """Step 2a, the orthotropic fabric: every SIMD group's lane results
+    (``fabric_group8``). Each group's arithmetic is one long chain of dependent square
+    roots and divisions; on the substeps that take the strain rates from the stored edges
+    (all but a launch's first) two groups go through each pass of the loop, and their two
+    independent chains overlap in the core (4 % faster at d/2 and d/4). ``from_edges`` is
+    a literal in each call so that each inlined copy keeps only its own branch."""
+    n_groups = model.tri8_node.shape[0]
+    g = int(0)
+    if from_edges != 0:
+        while g + 1 < n_groups:
+            fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
+                          state.tri8_edge, 1, inv_dt)
+            fabric_group8(e, g + 1, model, state.x, state.v, state.tri8_out, want_stiff, fab,
+                          state.tri8_edge, 1, inv_dt)
+            g += 2
+        if g < n_groups:
+            fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
+                          state.tri8_edge, 1, inv_dt)
+    else:
+        while g < n_groups:
+            fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
+                          state.tri8_edge, 0, inv_dt)
+            g += 1
+
+
+@wp.func
 def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params, stamp: int):
     """Step 2, contacts of object o: every surface sample against the membrane triangles
     and dome caps of its grid cell (and the other objects' samples). The reactions go to
@@ -1621,7 +1652,6 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
     e = wp.tid()
     n_obj = state.obj_pos.shape[1]
     n_active = model.active_tri.shape[0]
-    n_groups = model.tri8_node.shape[0]
     want_stiff = int(0)
     if p.mass_scale > 0.0:
         want_stiff = 1
@@ -1647,11 +1677,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # the isotropic kind adds straight into the extra-force accumulators), then the
         # contacts (into the same accumulators)
         if fab.kind == 0:
-            g = int(0)
-            while g < n_groups:
-                fabric_group8(e, g, model, state.x, state.v, state.tri8_out, want_stiff, fab,
-                              state.tri8_edge, from_edges, inv_dt)
-                g += 1
+            fabric_pass_fused(e, model, state, want_stiff, fab, from_edges, inv_dt)
         else:
             for k in range(n_active):
                 accumulate_triangle(e, k, model.act_idx, model.act_coef, model.act_area,
