@@ -82,7 +82,10 @@ class SimConfig:
         are also rebuilt whenever the bound on relative motion since the last one
         reaches ``broadphase_margin`` (so no contact is missed).
     broadphase_margin: m, slack added to the candidate search (the motion of objects
-        and membrane allowed between rebuilds).
+        and membrane allowed between rebuilds). A speed knob only: the contacts found
+        are the same for any value (the culls are exact); smaller means shorter
+        candidate lists and more rebuilds. 2.5 mm measured fastest on the standard
+        scene at d/2 and d/4 (3 % faster than 4 mm, with 1.6x the rebuilds).
     max_drift: m, bound on how far a membrane triangle moves in-plane from rest (the
         delta workspace); used to skip far triangles cheaply.
     pinned_boundary: hold the footprint's outer edge at rest (a framed sheet) instead
@@ -105,7 +108,7 @@ class SimConfig:
     lost_margin: float = 0.02
     max_speed: float = 500.0
     broadphase_every: int = 40
-    broadphase_margin: float = 0.004
+    broadphase_margin: float = 0.0025
     max_drift: float = 0.06
     pinned_boundary: bool = False
     fused: bool | None = None
