@@ -1604,7 +1604,10 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
                     want_stiff: int, has_bending: int):
     """Step 3, per free node, one pass: gravity, drag, the bending impulse (with
     ``has_bending``), its share of the fabric forces and the extra (contact) forces, then
-    the integration. Returns the largest squared node speed (m^2/s^2)."""
+    the integration. Returns the largest squared node speed (m^2/s^2).
+
+    With ``has_bending`` the positions move in a second, short loop: the bending rows
+    read the neighbours' positions, which must all still be the substep's own."""
     simd = fab.kind == 0
     dt = p.dt
     bend_scale = p.bending_stiffness * float(p.bending_every)
@@ -1641,8 +1644,15 @@ def node_pass_fused(e: int, model: Model, state: State, p: Params, fab: Fabric,
             state.status[e] = state.substep[e] + 1
         v2max = wp.max(v2max, s2)
         set_row_vec3(state.v, e, n, v)
-        set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
+        if has_bending == 0:
+            set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + v * dt)
         k += 1
+    if has_bending != 0:
+        k = int(0)
+        while k < n_free:
+            n = ld_i32(model.free_nodes, k)
+            set_row_vec3(state.x, e, n, row_vec3(state.x, e, n) + row_vec3(state.v, e, n) * dt)
+            k += 1
     return v2max
 
 

@@ -116,14 +116,16 @@ def test_batched_envs_match_single_env_runs(geometry, box):
 
 def test_parallel_kernels_match_fused_kernel(geometry, box):
     """The CUDA layout (one thread per element, atomics), run on the CPU, agrees with the
-    fused per-environment kernel within float32 summation-order noise."""
+    fused per-environment kernel within float32 summation-order noise (measured 1.5e-8 m
+    for the box and 4.2e-7 m for the nodes after 0.05 s; 1.4e-5 m for the nodes while the
+    fused node pass still moved nodes before their neighbours' bending rows read them)."""
     fused = MembraneArraySim(geometry, objects=[box], n_envs=2)
     parallel = MembraneArraySim(geometry, objects=[box], n_envs=2, config=SimConfig(fused=False))
     assert fused.fused and not parallel.fused
     a = np.array(drive(fused, 0.05))
     b = np.array(drive(parallel, 0.05))
-    np.testing.assert_allclose(a, b, atol=2e-5)
-    np.testing.assert_allclose(fused.state().nodes, parallel.state().nodes, atol=2e-5)
+    np.testing.assert_allclose(a, b, atol=2e-7)
+    np.testing.assert_allclose(fused.state().nodes, parallel.state().nodes, atol=3e-6)
 
 
 def test_derived_substeps_are_stable_at_the_strain_limit(geometry):
