@@ -245,6 +245,8 @@ class State:
     near_tip_count: wp.array3d(dtype=wp.int32)  # (E, n_obj, GRID*GRID)
     status: wp.array(dtype=wp.int32)       # (E,) 0 ok, else failing substep (1-based)
     drift: wp.array(dtype=float)           # (E,) m, bound on relative motion since the rebuild
+    drift_parts: wp.array2d(dtype=float)   # (E, 3) m, its parts: the tips' (lock nodes',
+                                           # domes') travel, the free nodes', the objects'
     speed_max: wp.array(dtype=float)       # (E,) m/s, this substep's fastest tip, then free
                                            # node (parallel path; tips_drift_parallel resets)
     obj_speed_max: wp.array(dtype=float)   # (E,) m/s, and fastest object surface (parallel path)
@@ -1444,6 +1446,29 @@ def integrate_object(e: int, o: int, model: Model, state: State, p: Params):
 
 
 @wp.func
+def add_drift(e: int, state: State, tips: float, nodes: float, objects: float):
+    """Add this much travel (m) of the tips, the free nodes and the objects to the motion
+    bound: a membrane point is a lock node moving with its tip or a free node, or lies on
+    a triangle between them, so it has moved at most the larger of the first two sums;
+    an object sample at most the third."""
+    t = state.drift_parts[e, 0] + tips
+    n = state.drift_parts[e, 1] + nodes
+    o = state.drift_parts[e, 2] + objects
+    state.drift_parts[e, 0] = t
+    state.drift_parts[e, 1] = n
+    state.drift_parts[e, 2] = o
+    state.drift[e] = wp.max(t, n) + o
+
+
+@wp.func
+def reset_drift(e: int, state: State):
+    state.drift_parts[e, 0] = 0.0
+    state.drift_parts[e, 1] = 0.0
+    state.drift_parts[e, 2] = 0.0
+    state.drift[e] = 0.0
+
+
+@wp.func
 def rebuild_due(e: int, p: Params, state: State, broadphase_every: int):
     """Contact lists are rebuilt when the bound on how far any node, tip or object
     sample can have moved since the last rebuild (sum of the fastest speeds times dt)
@@ -1676,11 +1701,11 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         # 1. servo tips and rigid lock patches
         vmax = servo_tips_fused(e, model, state, p, fab)
         # contact lists, from the positions this substep's contacts see
-        state.drift[e] = state.drift[e] + vmax * dt
+        add_drift(e, state, vmax * dt, 0.0, 0.0)
         if n_obj > 0 and rebuild_due(e, p, state, broadphase_every):
             for o in range(n_obj):
                 broadphase(e, o, model, state, p)
-            state.drift[e] = 0.0
+            reset_drift(e, state)
             state.since_rebuild[e] = 0
             state.rebuilds[e] = state.rebuilds[e] + 1
         # 2. element forces: the fabric's triangles (SIMD groups, results kept per lane;
@@ -1708,7 +1733,7 @@ def simulate_fused(model: Model, state: State, p: Params, fab: Fabric, n_substep
         omax = float(0.0)
         for o in range(n_obj):
             omax = wp.max(omax, integrate_object(e, o, model, state, p))
-        state.drift[e] = state.drift[e] + (vmax + omax) * dt
+        add_drift(e, state, 0.0, vmax * dt, omax * dt)
         state.since_rebuild[e] = state.since_rebuild[e] + 1
         state.substep[e] = state.substep[e] + 1
 
@@ -1733,7 +1758,7 @@ def tips_drift_parallel(state: State, p: Params):
     """The tips' motion this substep counts toward the contact-list motion bound before
     the lists are (maybe) rebuilt from the moved positions."""
     e = wp.tid()
-    state.drift[e] = state.drift[e] + state.speed_max[e] * p.dt
+    add_drift(e, state, state.speed_max[e] * p.dt, 0.0, 0.0)
     state.speed_max[e] = 0.0  # the free nodes' maximum of this substep starts afresh
 
 
@@ -1790,7 +1815,7 @@ def broadphase_parallel(model: Model, state: State, p: Params, broadphase_every:
 def broadphase_done_parallel(state: State, p: Params, broadphase_every: int):
     e = wp.tid()
     if state.status[e] == 0 and rebuild_due(e, p, state, broadphase_every):
-        state.drift[e] = 0.0
+        reset_drift(e, state)
         state.since_rebuild[e] = 0
         state.rebuilds[e] = state.rebuilds[e] + 1
 
@@ -1845,14 +1870,14 @@ def integrate_nodes_parallel(model: Model, state: State, p: Params):
 def integrate_objects_parallel(model: Model, state: State, p: Params):
     e, o = wp.tid()
     if state.status[e] == 0:
-        # objects' speeds add to the nodes' (the fused kernel sums the two maxima)
+        # objects' speeds: their own part of the motion bound (add_drift)
         wp.atomic_max(state.obj_speed_max, e, integrate_object(e, o, model, state, p))
 
 
 @wp.kernel
 def advance_substep(state: State, p: Params):
     e = wp.tid()
-    state.drift[e] = state.drift[e] + (state.speed_max[e] + state.obj_speed_max[e]) * p.dt
+    add_drift(e, state, 0.0, state.speed_max[e] * p.dt, state.obj_speed_max[e] * p.dt)
     state.speed_max[e] = 0.0
     state.obj_speed_max[e] = 0.0
     state.since_rebuild[e] = state.since_rebuild[e] + 1

@@ -428,6 +428,7 @@ class MembraneArraySim(Array):
         s.status = wp.zeros(E, dtype=wp.int32, device=dev)
         s.substep = wp.zeros(E, dtype=wp.int32, device=dev)
         s.drift = wp.zeros(E, dtype=float, device=dev)
+        s.drift_parts = wp.zeros((E, 3), dtype=float, device=dev)
         s.speed_max = wp.zeros(E, dtype=float, device=dev)
         s.obj_speed_max = wp.zeros(E, dtype=float, device=dev)
         s.since_rebuild = wp.zeros(E, dtype=wp.int32, device=dev)
@@ -580,6 +581,7 @@ class MembraneArraySim(Array):
             put(s.grid_overflow, np.zeros(n, dtype=np.int32), ())
         put(s.substep, np.zeros(n, dtype=np.int32), ())
         put(s.drift, np.zeros(n), ())
+        put(s.drift_parts, np.zeros((n, 3)), (3,))
         # rebuild the contact lists at the first substep
         put(s.since_rebuild, np.full(n, 1 << 30, dtype=np.int32), ())
         put(s.rebuilds, np.zeros(n, dtype=np.int32), ())

@@ -250,7 +250,7 @@ def test_motion_bounded_rebuilds_find_the_same_contacts(geometry, box):
     a = np.array(drive(lazy, 0.3))
     b = np.array(drive(eager, 0.3))
     n_lazy, n_eager = lazy._state.rebuilds.numpy()[0], eager._state.rebuilds.numpy()[0]
-    # (the default 2.5 mm margin: 69 lazy rebuilds in these 0.3 s against 1200)
+    # (the default 2.5 mm margin: 62 lazy rebuilds in these 0.3 s against 1200)
     assert n_eager == 600 * eager.substeps and n_lazy < n_eager / 10, (n_lazy, n_eager)
     np.testing.assert_allclose(a, b, atol=1e-7)
 
