@@ -61,9 +61,10 @@ Contact (penalty, per object surface sample sphere of radius ``r_s``):
   Normal force ``f_n = max(0, k pen - c v_n)`` (N), Coulomb friction regularised over
   ``v_eps``: ``f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_eps^2)``.
 
-Broadphase: whenever the bound on relative motion since the last rebuild (the running
-sum over substeps of (fastest node or tip speed + fastest object surface speed) x dt)
-reaches ``broadphase_margin``, and at least every ``broadphase_every`` physics steps,
+Broadphase: whenever the bound on relative motion since the last rebuild (the larger of
+the tips' and the free nodes' travel, each a running sum over substeps of the fastest
+speed x dt, plus the objects' surface travel: ``add_drift``) reaches
+``broadphase_margin``, and at least every ``broadphase_every`` physics steps,
 each object bins the membrane
 triangles near it (grown by sample radius + skin + margin) and the dome caps into a
 GRID x GRID grid over the box of its samples (only into cells a sample can reach before
@@ -1471,9 +1472,9 @@ def reset_drift(e: int, state: State):
 @wp.func
 def rebuild_due(e: int, p: Params, state: State, broadphase_every: int):
     """Contact lists are rebuilt when the bound on how far any node, tip or object
-    sample can have moved since the last rebuild (sum of the fastest speeds times dt)
-    reaches the margin they were grown by, so no contact is ever missed; and at least
-    every ``broadphase_every`` substeps. Checked after the tips' servo update, so the
+    sample can have moved since the last rebuild (``add_drift``) reaches the margin they
+    were grown by, so no contact is ever missed; and at least every ``broadphase_every``
+    substeps. Checked after the tips' servo update, so the
     lists are built from the positions the substep's contacts use."""
     return state.drift[e] >= p.broadphase_margin or state.since_rebuild[e] >= broadphase_every
 
