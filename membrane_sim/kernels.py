@@ -1580,17 +1580,21 @@ def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params,
         kc_bound = kc
     zcut = state.near_zmax[e, o]  # includes sample radius + skin + margin
     has_domes = p.dome_height > 0.0
+    rz = wp.vec3(rot[2, 0], rot[2, 1], rot[2, 2])  # a sample's height: pos z + rz . s
     j = start
     j_end = start + model.obj_sample_count[o]
     while j < j_end:
-        r = rot * ld_vec3(model.samples, j)
+        sj = ld_vec3(model.samples, j)
         j += 1
+        if n_obj > 1:
+            r2 = rot * sj
+            object_pair_contacts(e, o, pos + r2, vel + wp.cross(angvel, r2), r2, rad, model,
+                                 state, p)
+        if pos[2] + wp.dot(rz, sj) > zcut:  # most of the box's samples: their height only
+            continue
+        r = rot * sj
         pw = pos + r
         vp = vel + wp.cross(angvel, r)
-        if n_obj > 1:
-            object_pair_contacts(e, o, pw, vp, r, rad, model, state, p)
-        if pw[2] > zcut:
-            continue
         fj = wp.vec3(0.0)
         g = state.grid_origin[e, o]
         cell = grid_index(pw[0], pw[1], g[0], g[1], g[2])
