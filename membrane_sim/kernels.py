@@ -1373,6 +1373,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
         n_tips = state.tips.shape[1]
         while t < n_tips:
             tip = row_vec3(state.tips, e, t)
+            ti = t
             t += 1
             if tip[0] + reach_d < x0 or tip[0] - reach_d > x0 + 2.0 * half:
                 continue
@@ -1394,7 +1395,7 @@ def broadphase(e: int, o: int, model: Model, state: State, p: Params):
                     zmax_all = wp.max(zmax_all, tip[2] + p.dome_height + grow)
                     n = cell_i32(state.near_tip_count, e, o, cell)
                     if n < TIP_SLOTS:
-                        set_cell_i32(state.near_tip, e, o, cell * TIP_SLOTS + n, t - 1)
+                        set_cell_i32(state.near_tip, e, o, cell * TIP_SLOTS + n, ti)
                         set_cell_i32(state.near_tip_count, e, o, cell, n + 1)
                     else:
                         state.grid_overflow[e] = state.grid_overflow[e] + 1
@@ -1474,8 +1475,8 @@ def rebuild_due(e: int, p: Params, state: State, broadphase_every: int):
     """Contact lists are rebuilt when the bound on how far any node, tip or object
     sample can have moved since the last rebuild (``add_drift``) reaches the margin they
     were grown by, so no contact is ever missed; and at least every ``broadphase_every``
-    substeps. Checked after the tips' servo update, so the
-    lists are built from the positions the substep's contacts use."""
+    substeps. Checked after the tips' servo update, so the lists are built from the
+    positions the substep's contacts use."""
     return state.drift[e] >= p.broadphase_margin or state.since_rebuild[e] >= broadphase_every
 
 
@@ -1527,7 +1528,7 @@ def servo_tips_fused(e: int, model: Model, state: State, p: Params, fab: Fabric)
 @wp.func
 def fabric_pass_fused(e: int, model: Model, state: State, want_stiff: int, fab: Fabric,
                       from_edges: int, inv_dt: float):
-    """Step 2a, the orthotropic fabric: every SIMD group's lane results
+    """Step 2b (after the contacts), the orthotropic fabric: every SIMD group's lane results
     (``fabric_group8``). Each group's arithmetic is one long chain of dependent square
     roots and divisions; on the substeps that take the strain rates from the stored edges
     (all but a launch's first) two groups go through each pass of the loop, and their two
@@ -1554,7 +1555,7 @@ def fabric_pass_fused(e: int, model: Model, state: State, want_stiff: int, fab: 
 
 @wp.func
 def object_contacts_fused(e: int, o: int, model: Model, state: State, p: Params, stamp: int):
-    """Step 2, contacts of object o: every surface sample against the membrane triangles
+    """Step 2a, contacts of object o: every surface sample against the membrane triangles
     and dome caps of its grid cell (and the other objects' samples). The reactions go to
     the nodes' extra-force accumulators, the totals to the object's force, torque and
     damping. Same physics as ``sample_contacts`` (the parallel path's), inlined: no
