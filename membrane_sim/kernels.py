@@ -686,7 +686,9 @@ def fabric_group8(e: int, g: int, model: Model, x: wp.array2d(dtype=wp.vec3),
     w2y = vec8f()
     w2z = vec8f()
     # The position loads are written out in both branches: one shared loop before the
-    # branch measured 1-2 % slower on the fused step (the hot branch compiles worse).
+    # branch measured 1-2 % slower on the fused step (the hot branch compiles worse), and
+    # still 1.1-1.5 % slower at d/4 with fabric_pass_fused's literal from_edges (bitwise
+    # the same), so the two loops stay.
     if from_edges != 0:
         for j in range(LANES):
             p0 = row_vec3(x, e, nn[j])
